@@ -1,0 +1,169 @@
+//! The peer of a branch: where its detached predictions go and the other branch's come from.
+//!
+//! The same training step runs in tests (with [`InProcessPeer`]) and in workers (with the gRPC peer of the
+//! worker crate). Predictions are always in the canonical orientation (flipped samples flipped back).
+
+use std::sync::mpsc;
+use std::time::Duration;
+
+/// A branch's detached full-resolution predictions for one batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Prediction {
+    pub step: u64,
+    /// One id per sample, in batch order (the split line of the sample).
+    pub sample_ids: Vec<String>,
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Depth in metres, `batch × height × width`, row-major.
+    pub depth: Vec<f32>,
+    /// log σ, same layout.
+    pub log_sigma: Vec<f32>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PeerError {
+    #[error("the peer did not answer within {0:?}")]
+    Timeout(Duration),
+    #[error("the peer is gone: {0}")]
+    Disconnected(String),
+    #[error("the peer's predictions do not match ours: {0}")]
+    Mismatch(String),
+    #[error("exchange refused: {0}")]
+    Refused(String),
+}
+
+impl Prediction {
+    /// Check the layout and the values; a peer's predictions must pass this before they are used.
+    pub fn validate(&self) -> Result<(), PeerError> {
+        let n = self.batch * self.height * self.width;
+        if self.sample_ids.len() != self.batch {
+            return Err(PeerError::Mismatch(format!(
+                "{} sample ids for a batch of {}",
+                self.sample_ids.len(),
+                self.batch
+            )));
+        }
+        if self.depth.len() != n || self.log_sigma.len() != n {
+            return Err(PeerError::Mismatch(format!(
+                "depth has {} and log σ {} values, expected {}×{}×{} = {n}",
+                self.depth.len(),
+                self.log_sigma.len(),
+                self.batch,
+                self.height,
+                self.width
+            )));
+        }
+        if let Some(i) = self.depth.iter().position(|v| !v.is_finite() || *v <= 0.0) {
+            return Err(PeerError::Mismatch(format!("depth value {} at index {i} is not a positive finite number", self.depth[i])));
+        }
+        if let Some(i) = self.log_sigma.iter().position(|v| !v.is_finite()) {
+            return Err(PeerError::Mismatch(format!("log σ value {} at index {i} is not finite", self.log_sigma[i])));
+        }
+        Ok(())
+    }
+
+    /// The peer's predictions must describe the same samples at the same step and size as ours.
+    pub fn check_matches(&self, ours: &Prediction) -> Result<(), PeerError> {
+        if self.step != ours.step {
+            return Err(PeerError::Mismatch(format!("peer is at step {}, we are at {}", self.step, ours.step)));
+        }
+        if self.sample_ids != ours.sample_ids {
+            return Err(PeerError::Mismatch(format!(
+                "sample ids differ: peer {:?}, ours {:?}",
+                self.sample_ids, ours.sample_ids
+            )));
+        }
+        if (self.batch, self.height, self.width) != (ours.batch, ours.height, ours.width) {
+            return Err(PeerError::Mismatch(format!(
+                "shape {}×{}×{} against ours {}×{}×{}",
+                self.batch, self.height, self.width, ours.batch, ours.height, ours.width
+            )));
+        }
+        self.validate()
+    }
+}
+
+/// Where a branch swaps its predictions with the other branch's.
+pub trait Peer: Send {
+    /// Send ours for this step and wait for the other branch's (already checked against ours).
+    fn exchange(&mut self, ours: &Prediction) -> Result<Prediction, PeerError>;
+}
+
+/// Two branches in one process (tests, the overfit check): each end of a pair of channels.
+pub struct InProcessPeer {
+    tx: mpsc::Sender<Prediction>,
+    rx: mpsc::Receiver<Prediction>,
+    timeout: Duration,
+}
+
+impl InProcessPeer {
+    /// Two connected ends; each branch (in its own thread) gets one.
+    pub fn pair(timeout: Duration) -> (InProcessPeer, InProcessPeer) {
+        let (tx_a, rx_b) = mpsc::channel();
+        let (tx_b, rx_a) = mpsc::channel();
+        (InProcessPeer { tx: tx_a, rx: rx_a, timeout }, InProcessPeer { tx: tx_b, rx: rx_b, timeout })
+    }
+}
+
+impl Peer for InProcessPeer {
+    fn exchange(&mut self, ours: &Prediction) -> Result<Prediction, PeerError> {
+        self.tx.send(ours.clone()).map_err(|_| PeerError::Disconnected("the other branch's thread ended".into()))?;
+        let theirs = self.rx.recv_timeout(self.timeout).map_err(|e| match e {
+            mpsc::RecvTimeoutError::Timeout => PeerError::Timeout(self.timeout),
+            mpsc::RecvTimeoutError::Disconnected => PeerError::Disconnected("the other branch's thread ended".into()),
+        })?;
+        theirs.check_matches(ours)?;
+        Ok(theirs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pred(step: u64, ids: &[&str]) -> Prediction {
+        let n = ids.len() * 2 * 3;
+        Prediction {
+            step,
+            sample_ids: ids.iter().map(|s| s.to_string()).collect(),
+            batch: ids.len(),
+            height: 2,
+            width: 3,
+            depth: vec![5.0; n],
+            log_sigma: vec![0.0; n],
+        }
+    }
+
+    #[test]
+    fn pair_swaps_predictions() {
+        let (mut a, mut b) = InProcessPeer::pair(Duration::from_secs(5));
+        let t = std::thread::spawn(move || {
+            let mut p = pred(3, &["x 1 l"]);
+            p.depth[0] = 7.0;
+            b.exchange(&p).unwrap()
+        });
+        let got = a.exchange(&pred(3, &["x 1 l"])).unwrap();
+        assert_eq!(got.depth[0], 7.0);
+        assert_eq!(t.join().unwrap().depth[0], 5.0);
+    }
+
+    #[test]
+    fn mismatches_are_refused() {
+        let ours = pred(3, &["x 1 l"]);
+        assert!(pred(4, &["x 1 l"]).check_matches(&ours).is_err());
+        assert!(pred(3, &["x 2 l"]).check_matches(&ours).is_err());
+        let mut nan = pred(3, &["x 1 l"]);
+        nan.log_sigma[2] = f32::NAN;
+        assert!(nan.check_matches(&ours).is_err());
+        let mut short = pred(3, &["x 1 l"]);
+        short.depth.pop();
+        assert!(short.check_matches(&ours).is_err());
+    }
+
+    #[test]
+    fn timeout_when_peer_silent() {
+        let (mut a, _b) = InProcessPeer::pair(Duration::from_millis(20));
+        assert!(matches!(a.exchange(&pred(0, &["x 1 l"])), Err(PeerError::Timeout(_))));
+    }
+}
