@@ -48,7 +48,11 @@ impl AugmentSpec {
                 return Err(format!("{k} = {v}: must be a probability in [0, 1]"));
             }
         }
-        for (k, v) in [("brightness", self.brightness), ("contrast", self.contrast), ("saturation", self.saturation)] {
+        for (k, v) in [
+            ("brightness", self.brightness),
+            ("contrast", self.contrast),
+            ("saturation", self.saturation),
+        ] {
             if !(0.0..1.0).contains(&v) {
                 return Err(format!("{k} = {v}: must be in [0, 1)"));
             }

@@ -55,10 +55,16 @@ impl Prediction {
             )));
         }
         if let Some(i) = self.depth.iter().position(|v| !v.is_finite() || *v <= 0.0) {
-            return Err(PeerError::Mismatch(format!("depth value {} at index {i} is not a positive finite number", self.depth[i])));
+            return Err(PeerError::Mismatch(format!(
+                "depth value {} at index {i} is not a positive finite number",
+                self.depth[i]
+            )));
         }
         if let Some(i) = self.log_sigma.iter().position(|v| !v.is_finite()) {
-            return Err(PeerError::Mismatch(format!("log σ value {} at index {i} is not finite", self.log_sigma[i])));
+            return Err(PeerError::Mismatch(format!(
+                "log σ value {} at index {i} is not finite",
+                self.log_sigma[i]
+            )));
         }
         Ok(())
     }
@@ -66,7 +72,10 @@ impl Prediction {
     /// The peer's predictions must describe the same samples at the same step and size as ours.
     pub fn check_matches(&self, ours: &Prediction) -> Result<(), PeerError> {
         if self.step != ours.step {
-            return Err(PeerError::Mismatch(format!("peer is at step {}, we are at {}", self.step, ours.step)));
+            return Err(PeerError::Mismatch(format!(
+                "peer is at step {}, we are at {}",
+                self.step, ours.step
+            )));
         }
         if self.sample_ids != ours.sample_ids {
             return Err(PeerError::Mismatch(format!(
@@ -102,16 +111,31 @@ impl InProcessPeer {
     pub fn pair(timeout: Duration) -> (InProcessPeer, InProcessPeer) {
         let (tx_a, rx_b) = mpsc::channel();
         let (tx_b, rx_a) = mpsc::channel();
-        (InProcessPeer { tx: tx_a, rx: rx_a, timeout }, InProcessPeer { tx: tx_b, rx: rx_b, timeout })
+        (
+            InProcessPeer {
+                tx: tx_a,
+                rx: rx_a,
+                timeout,
+            },
+            InProcessPeer {
+                tx: tx_b,
+                rx: rx_b,
+                timeout,
+            },
+        )
     }
 }
 
 impl Peer for InProcessPeer {
     fn exchange(&mut self, ours: &Prediction) -> Result<Prediction, PeerError> {
-        self.tx.send(ours.clone()).map_err(|_| PeerError::Disconnected("the other branch's thread ended".into()))?;
+        self.tx
+            .send(ours.clone())
+            .map_err(|_| PeerError::Disconnected("the other branch's thread ended".into()))?;
         let theirs = self.rx.recv_timeout(self.timeout).map_err(|e| match e {
             mpsc::RecvTimeoutError::Timeout => PeerError::Timeout(self.timeout),
-            mpsc::RecvTimeoutError::Disconnected => PeerError::Disconnected("the other branch's thread ended".into()),
+            mpsc::RecvTimeoutError::Disconnected => {
+                PeerError::Disconnected("the other branch's thread ended".into())
+            }
         })?;
         theirs.check_matches(ours)?;
         Ok(theirs)
@@ -164,6 +188,9 @@ mod tests {
     #[test]
     fn timeout_when_peer_silent() {
         let (mut a, _b) = InProcessPeer::pair(Duration::from_millis(20));
-        assert!(matches!(a.exchange(&pred(0, &["x 1 l"])), Err(PeerError::Timeout(_))));
+        assert!(matches!(
+            a.exchange(&pred(0, &["x 1 l"])),
+            Err(PeerError::Timeout(_))
+        ));
     }
 }

@@ -47,7 +47,9 @@ impl std::str::FromStr for Branch {
         match s {
             "sup" => Ok(Branch::Sup),
             "unsup" => Ok(Branch::Unsup),
-            other => Err(format!("unknown branch '{other}': expected 'sup' or 'unsup'")),
+            other => Err(format!(
+                "unknown branch '{other}': expected 'sup' or 'unsup'"
+            )),
         }
     }
 }
@@ -330,7 +332,10 @@ pub struct SpecError {
 
 impl SpecError {
     pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        SpecError { field: field.into(), message: message.into() }
+        SpecError {
+            field: field.into(),
+            message: message.into(),
+        }
     }
 }
 
@@ -461,11 +466,19 @@ fn default_sup_branch() -> BranchSpec {
     // The paper's instance-aware photometric noise goes to the supervised branch: its loss never looks at the
     // image, so noise on the background costs it nothing but context, which is what the augmentation removes.
     BranchSpec {
-        augment: AugmentSpec { instance_noise: true, ..AugmentSpec::default() },
+        augment: AugmentSpec {
+            instance_noise: true,
+            ..AugmentSpec::default()
+        },
     }
 }
 fn default_unsup_branch() -> BranchSpec {
-    BranchSpec { augment: AugmentSpec { instance_noise: false, ..AugmentSpec::default() } }
+    BranchSpec {
+        augment: AugmentSpec {
+            instance_noise: false,
+            ..AugmentSpec::default()
+        },
+    }
 }
 
 macro_rules! impl_default_from_serde {
@@ -486,13 +499,20 @@ impl JobSpec {
         if text.len() > MAX_SPEC_BYTES {
             return Err(SpecError::new(
                 "<spec>",
-                format!("is {} bytes; at most {MAX_SPEC_BYTES} are accepted", text.len()),
+                format!(
+                    "is {} bytes; at most {MAX_SPEC_BYTES} are accepted",
+                    text.len()
+                ),
             ));
         }
         toml::from_str::<JobSpec>(text).map_err(|e| {
             let msg = e.message().to_string();
             let field = unknown_field_name(&msg).unwrap_or_else(|| "<spec>".to_string());
-            let at = e.span().map(|s| line_of(text, s.start)).map(|l| format!(" (line {l})")).unwrap_or_default();
+            let at = e
+                .span()
+                .map(|s| line_of(text, s.start))
+                .map(|l| format!(" (line {l})"))
+                .unwrap_or_default();
             SpecError::new(field, format!("{msg}{at}"))
         })
     }
@@ -503,18 +523,30 @@ impl JobSpec {
 
     /// Check every value; `data_roots` confines dataset paths (empty = no confinement, existence still checked).
     pub fn validate(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
-        let e = SpecError::new;
+        fn e(field: &str, message: impl Into<String>) -> SpecError {
+            SpecError::new(field, message)
+        }
         if self.name.is_empty() || self.name.len() > 128 {
             return Err(e("name", "must be 1 to 128 characters"));
         }
-        if !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "-_.+ ".contains(c)) {
-            return Err(e("name", "may contain only letters, digits, space and - _ . +"));
+        if !self
+            .name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.+ ".contains(c))
+        {
+            return Err(e(
+                "name",
+                "may contain only letters, digits, space and - _ . +",
+            ));
         }
         let d = &self.dataset;
         if d.width < 32 || d.height < 32 || d.width % 32 != 0 || d.height % 32 != 0 {
             return Err(e(
                 "dataset.width",
-                format!("{}x{}: width and height must be multiples of 32 and at least 32", d.width, d.height),
+                format!(
+                    "{}x{}: width and height must be multiples of 32 and at least 32",
+                    d.width, d.height
+                ),
             ));
         }
         if d.width > 4096 || d.height > 4096 {
@@ -526,7 +558,10 @@ impl JobSpec {
                     return Err(e("dataset.drives", "must be between 1 and 1000"));
                 }
                 if d.frames_per_drive < 3 || d.frames_per_drive > 100_000 {
-                    return Err(e("dataset.frames_per_drive", "must be between 3 and 100000"));
+                    return Err(e(
+                        "dataset.frames_per_drive",
+                        "must be between 3 and 100000",
+                    ));
                 }
                 if d.test_drives > 1000 {
                     return Err(e("dataset.test_drives", "must be at most 1000"));
@@ -536,19 +571,25 @@ impl JobSpec {
                 }
             }
             DataSource::Kitti => {
-                let root = d.root.as_ref().ok_or_else(|| e("dataset.root", "is required for source = \"kitti\""))?;
-                check_path("dataset.root", root, data_roots, true)?;
-                let train = d
-                    .train_split
+                let root = d
+                    .root
                     .as_ref()
-                    .ok_or_else(|| e("dataset.train_split", "is required for source = \"kitti\""))?;
+                    .ok_or_else(|| e("dataset.root", "is required for source = \"kitti\""))?;
+                check_path("dataset.root", root, data_roots, true)?;
+                let train = d.train_split.as_ref().ok_or_else(|| {
+                    e("dataset.train_split", "is required for source = \"kitti\"")
+                })?;
                 for (field, p) in [
                     ("dataset.train_split", Some(train)),
                     ("dataset.val_split", d.val_split.as_ref()),
                     ("dataset.test_split", d.test_split.as_ref()),
                 ] {
                     if let Some(p) = p {
-                        let full = if p.is_absolute() { p.clone() } else { root.join(p) };
+                        let full = if p.is_absolute() {
+                            p.clone()
+                        } else {
+                            root.join(p)
+                        };
                         check_path(field, &full, data_roots, false)?;
                     }
                 }
@@ -558,13 +599,19 @@ impl JobSpec {
             }
         }
         let m = &self.model;
-        for (field, v) in [("model.encoder_width", m.encoder_width), ("model.decoder_width", m.decoder_width)] {
+        for (field, v) in [
+            ("model.encoder_width", m.encoder_width),
+            ("model.decoder_width", m.decoder_width),
+        ] {
             if !(v.is_finite() && v > 0.0 && v <= 4.0) {
                 return Err(e(field, format!("{v}: must be in (0, 4]")));
             }
         }
         if !(m.min_depth > 0.0 && m.min_depth < m.max_depth && m.max_depth.is_finite()) {
-            return Err(e("model.min_depth", "must satisfy 0 < min_depth < max_depth < inf"));
+            return Err(e(
+                "model.min_depth",
+                "must satisfy 0 < min_depth < max_depth < inf",
+            ));
         }
         if m.scales == 0 || m.scales > 4 {
             return Err(e("model.scales", "must be between 1 and 4"));
@@ -602,7 +649,10 @@ impl JobSpec {
         if s.checkpoint_every == 0 {
             return Err(e("schedule.checkpoint_every", "must be at least 1"));
         }
-        if !(s.exchange_timeout_s.is_finite() && s.exchange_timeout_s > 0.0 && s.exchange_timeout_s <= 3600.0) {
+        if !(s.exchange_timeout_s.is_finite()
+            && s.exchange_timeout_s > 0.0
+            && s.exchange_timeout_s <= 3600.0)
+        {
             return Err(e("schedule.exchange_timeout_s", "must be in (0, 3600]"));
         }
         let l = &self.loss;
@@ -621,12 +671,22 @@ impl JobSpec {
             }
         }
         if l.mu_s == 0.0 || l.mu_u == 0.0 {
-            return Err(e(if l.mu_s == 0.0 { "loss.mu_s" } else { "loss.mu_u" }, "must be > 0 (σ would diverge)"));
+            return Err(e(
+                if l.mu_s == 0.0 {
+                    "loss.mu_s"
+                } else {
+                    "loss.mu_u"
+                },
+                "must be > 0 (σ would diverge)",
+            ));
         }
         if !(0.0..=1.0).contains(&l.alpha) {
             return Err(e("loss.alpha", "must be in [0, 1]"));
         }
-        for (field, a) in [("sup.augment", &self.sup.augment), ("unsup.augment", &self.unsup.augment)] {
+        for (field, a) in [
+            ("sup.augment", &self.sup.augment),
+            ("unsup.augment", &self.unsup.augment),
+        ] {
             a.validate().map_err(|m| e(field, m))?;
         }
         Ok(())
@@ -648,7 +708,11 @@ impl JobSpec {
 }
 
 fn line_of(text: &str, byte: usize) -> usize {
-    text[..byte.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
+    text[..byte.min(text.len())]
+        .bytes()
+        .filter(|&b| b == b'\n')
+        .count()
+        + 1
 }
 
 /// serde reports "unknown field `x`, expected one of ..." : pull out `x`.
@@ -660,27 +724,48 @@ fn unknown_field_name(msg: &str) -> Option<String> {
 /// A user-given path: no `..`, inside one of the data roots (when any are configured), and present.
 fn check_path(field: &str, p: &Path, roots: &[PathBuf], want_dir: bool) -> Result<(), SpecError> {
     if p.components().any(|c| matches!(c, Component::ParentDir)) {
-        return Err(SpecError::new(field, format!("{}: '..' is not allowed in paths", p.display())));
+        return Err(SpecError::new(
+            field,
+            format!("{}: '..' is not allowed in paths", p.display()),
+        ));
     }
     if !roots.is_empty() && !roots.iter().any(|r| p.starts_with(r)) {
         return Err(SpecError::new(
             field,
-            format!("{}: outside the coordinator's data roots ({})", p.display(), join_paths(roots)),
+            format!(
+                "{}: outside the coordinator's data roots ({})",
+                p.display(),
+                join_paths(roots)
+            ),
         ));
     }
-    let meta = std::fs::metadata(p)
-        .map_err(|err| SpecError::new(field, format!("{}: does not exist or cannot be read ({err})", p.display())))?;
+    let meta = std::fs::metadata(p).map_err(|err| {
+        SpecError::new(
+            field,
+            format!("{}: does not exist or cannot be read ({err})", p.display()),
+        )
+    })?;
     if want_dir && !meta.is_dir() {
-        return Err(SpecError::new(field, format!("{}: is not a directory", p.display())));
+        return Err(SpecError::new(
+            field,
+            format!("{}: is not a directory", p.display()),
+        ));
     }
     if !want_dir && !meta.is_file() {
-        return Err(SpecError::new(field, format!("{}: is not a file", p.display())));
+        return Err(SpecError::new(
+            field,
+            format!("{}: is not a file", p.display()),
+        ));
     }
     Ok(())
 }
 
 fn join_paths(roots: &[PathBuf]) -> String {
-    roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", ")
+    roots
+        .iter()
+        .map(|r| r.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[cfg(test)]
@@ -736,7 +821,9 @@ mod tests {
             ("[dataset]\nsource = \"kitti\"\nroot = \"/tmp/../etc\"\ntrain_split = \"t.txt\"\n", "dataset.root"),
         ];
         for (text, field) in cases {
-            let err = JobSpec::from_toml(text).and_then(|s| s.validate(&[]).map(|_| s)).unwrap_err();
+            let err = JobSpec::from_toml(text)
+                .and_then(|s| s.validate(&[]).map(|_| s))
+                .unwrap_err();
             assert_eq!(err.field, field, "{text}: {err}");
         }
         let err = JobSpec::from_toml("[loss]\ndistill_variant = \"fancy\"\n").unwrap_err();
