@@ -1,1 +1,366 @@
-//! helpers for the end-to-end tests
+//! Helpers of the end-to-end tests: real `coordinator` and `worker` processes on loopback, with free ports
+//! and temporary data directories, reached over gRPC and HTTP.
+//!
+//! The binaries are taken from `target/<profile>/` next to the test executable: build them first with
+//! `cargo build --workspace --bins`.
+
+use anyhow::{bail, Context};
+use common::pb;
+use common::pb::job_service_client::JobServiceClient;
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tonic::transport::Channel;
+
+/// A tiny mutual job on the built-in synthetic data: seconds per step on one CPU thread.
+pub fn tiny_spec(name: &str, steps: u64, checkpoint_every: u64) -> String {
+    format!(
+        r#"name = "{name}"
+kind = "mutual"
+seed = 7
+
+[dataset]
+source = "synthetic"
+width = 64
+height = 32
+drives = 3
+frames_per_drive = 6
+val_limit = 2
+
+[model]
+encoder_width = 0.125
+decoder_width = 0.25
+
+[schedule]
+steps = {steps}
+batch_size = 2
+lr = 1e-3
+metrics_every = 1
+checkpoint_every = {checkpoint_every}
+eval_every = {steps}
+exchange_timeout_s = 60.0
+"#
+    )
+}
+
+/// `target/<profile>/NAME` of this test build.
+pub fn binary(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    // target/<profile>/deps/<test>-<hash>
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .context("the test executable is not inside target/<profile>/deps")?;
+    let path = dir.join(name);
+    if !path.is_file() {
+        bail!(
+            "{} does not exist: build the binaries first with `cargo build --workspace --bins`",
+            path.display()
+        );
+    }
+    Ok(path)
+}
+
+/// A loopback address with a port that was free a moment ago.
+pub fn free_addr() -> SocketAddr {
+    let l = TcpListener::bind("127.0.0.1:0").expect("binding a loopback port");
+    l.local_addr().expect("a bound listener has an address")
+}
+
+/// A child process killed when dropped, its output in a log file.
+pub struct Proc {
+    pub name: String,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(name: &str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Proc> {
+        let log = log_dir.join(format!("{name}.log"));
+        let out = std::fs::File::create(&log)?;
+        let child = Command::new(bin)
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(out.try_clone()?)
+            .stderr(out)
+            .spawn()
+            .with_context(|| format!("starting {}", bin.display()))?;
+        Ok(Proc {
+            name: name.to_string(),
+            child,
+            log,
+        })
+    }
+
+    /// SIGKILL, as a crash would.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// `GET path` over plain HTTP/1.0: (status code, body).
+pub fn http_get(addr: SocketAddr, path: &str) -> anyhow::Result<(u16, String)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
+    s.set_read_timeout(Some(Duration::from_secs(5)))?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
+    let mut resp = String::new();
+    s.read_to_string(&mut resp)?;
+    let code = resp
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .with_context(|| format!("not an HTTP response: {resp:?}"))?;
+    let body = resp
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default();
+    Ok((code, body))
+}
+
+/// Poll until `f` returns Some, or fail after `timeout` with `what`.
+pub fn wait_for<T>(
+    what: &str,
+    timeout: Duration,
+    mut f: impl FnMut() -> Option<T>,
+) -> anyhow::Result<T> {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return Ok(v);
+        }
+        if start.elapsed() > timeout {
+            bail!("timed out after {:?} waiting for {what}", timeout);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// A coordinator, its workers and a runtime to talk to them.
+pub struct Cluster {
+    pub dir: tempfile::TempDir,
+    pub grpc: SocketAddr,
+    pub http: SocketAddr,
+    pub coordinator: Proc,
+    pub workers: Vec<(Proc, SocketAddr)>,
+    pub rt: tokio::runtime::Runtime,
+}
+
+impl Cluster {
+    /// Start a coordinator on free ports with a fresh data dir and wait until it is ready.
+    pub fn start(heartbeat_timeout: &str) -> anyhow::Result<Cluster> {
+        let dir = tempfile::tempdir()?;
+        let grpc = free_addr();
+        let http = free_addr();
+        let args: Vec<String> = [
+            "serve",
+            "--grpc-addr",
+            &grpc.to_string(),
+            "--http-addr",
+            &http.to_string(),
+            "--data-dir",
+            &dir.path().join("data").display().to_string(),
+            "--heartbeat-timeout",
+            heartbeat_timeout,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let coordinator = Proc::spawn("coordinator", &binary("coordinator")?, &args, dir.path())?;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()?;
+        let mut c = Cluster {
+            dir,
+            grpc,
+            http,
+            coordinator,
+            workers: vec![],
+            rt,
+        };
+        let http = c.http;
+        let ready = wait_for("the coordinator's /readyz", Duration::from_secs(30), || {
+            matches!(http_get(http, "/readyz"), Ok((200, _))).then_some(())
+        });
+        if let Err(e) = ready {
+            bail!("{e}\n--- coordinator log ---\n{}", c.coordinator.log());
+        }
+        if !c.coordinator.is_running() {
+            bail!("the coordinator exited\n{}", c.coordinator.log());
+        }
+        Ok(c)
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.grpc)
+    }
+
+    /// Start a worker of `branch` ("sup" or "unsup") on one thread and wait until it has registered.
+    pub fn add_worker(&mut self, branch: &str) -> anyhow::Result<usize> {
+        let health = free_addr();
+        let n = self.workers.len();
+        let args: Vec<String> = [
+            "--branch",
+            branch,
+            "--coordinator",
+            &self.url(),
+            "--threads",
+            "1",
+            "--health-addr",
+            &health.to_string(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let p = Proc::spawn(
+            &format!("worker-{n}-{branch}"),
+            &binary("worker")?,
+            &args,
+            self.dir.path(),
+        )?;
+        self.workers.push((p, health));
+        let ready = wait_for("a worker's /readyz", Duration::from_secs(30), || {
+            matches!(http_get(health, "/readyz"), Ok((200, _))).then_some(())
+        });
+        if let Err(e) = ready {
+            bail!("{e}\n{}", self.logs());
+        }
+        Ok(n)
+    }
+
+    pub fn jobs(&self) -> anyhow::Result<JobServiceClient<Channel>> {
+        let url = self.url();
+        self.rt.block_on(async move {
+            let ch = tonic::transport::Endpoint::from_shared(url)?
+                .connect()
+                .await?;
+            Ok(JobServiceClient::new(ch).max_decoding_message_size(pb::MAX_MESSAGE_BYTES))
+        })
+    }
+
+    pub fn submit(&self, spec_toml: &str) -> Result<String, tonic::Status> {
+        let mut c = self
+            .jobs()
+            .map_err(|e| tonic::Status::unavailable(e.to_string()))?;
+        self.rt
+            .block_on(c.submit_job(pb::SubmitJobRequest {
+                spec_toml: spec_toml.to_string(),
+            }))
+            .map(|r| r.into_inner().job_id)
+    }
+
+    pub fn status(&self, job_id: &str) -> anyhow::Result<pb::JobStatus> {
+        let mut c = self.jobs()?;
+        Ok(self
+            .rt
+            .block_on(c.get_job(pb::GetJobRequest {
+                job_id: job_id.to_string(),
+            }))?
+            .into_inner())
+    }
+
+    pub fn history(&self, job_id: &str) -> anyhow::Result<pb::JobHistory> {
+        let mut c = self.jobs()?;
+        Ok(self
+            .rt
+            .block_on(c.get_history(pb::GetHistoryRequest {
+                job_id: job_id.to_string(),
+            }))?
+            .into_inner())
+    }
+
+    /// Download a checkpoint: its header info and its bytes.
+    pub fn download(
+        &self,
+        job_id: &str,
+        branch: pb::Branch,
+        step: Option<u64>,
+    ) -> anyhow::Result<(pb::CheckpointInfo, Vec<u8>)> {
+        use tokio_stream::StreamExt;
+        let mut c = self.jobs()?;
+        self.rt.block_on(async move {
+            let mut s = c
+                .download_checkpoint(pb::DownloadCheckpointRequest {
+                    job_id: job_id.to_string(),
+                    branch: branch as i32,
+                    step,
+                })
+                .await?
+                .into_inner();
+            let mut info = None;
+            let mut bytes = Vec::new();
+            while let Some(chunk) = s.next().await {
+                match chunk?.part {
+                    Some(pb::checkpoint_chunk::Part::Header(h)) => info = h.info,
+                    Some(pb::checkpoint_chunk::Part::Data(d)) => bytes.extend_from_slice(&d),
+                    None => {}
+                }
+            }
+            Ok((info.context("no checkpoint header")?, bytes))
+        })
+    }
+
+    /// Wait until the job is in one of `states`; fails early when it ends in another state.
+    pub fn wait_state(
+        &self,
+        job_id: &str,
+        states: &[pb::JobState],
+        timeout: Duration,
+    ) -> anyhow::Result<pb::JobStatus> {
+        let start = Instant::now();
+        loop {
+            let s = self.status(job_id)?;
+            let state = pb::JobState::try_from(s.state).unwrap_or(pb::JobState::Unspecified);
+            if states.contains(&state) {
+                return Ok(s);
+            }
+            let terminal = matches!(
+                state,
+                pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled
+            );
+            if terminal || start.elapsed() > timeout {
+                bail!(
+                    "job {job_id} is {state:?} ({}), waited for {states:?}\n{}",
+                    s.message,
+                    self.logs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Run the coordinator binary's client command with `args` against this cluster.
+    pub fn cli(&self, args: &[&str]) -> anyhow::Result<std::process::Output> {
+        Ok(Command::new(binary("coordinator")?)
+            .args(args)
+            .env("MDD_COORDINATOR", self.url())
+            .output()?)
+    }
+
+    /// Every process's log, for failure messages.
+    pub fn logs(&self) -> String {
+        let mut out = format!("--- coordinator ---\n{}", self.coordinator.log());
+        for (w, _) in &self.workers {
+            out.push_str(&format!("\n--- {} ---\n{}", w.name, w.log()));
+        }
+        out
+    }
+}

@@ -2,5 +2,6 @@
 //! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
 
 pub mod augment_spec;
+pub mod pb;
 pub mod peer;
 pub mod spec;

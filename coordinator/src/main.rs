@@ -1,1 +1,174 @@
-fn main() {}
+//! `coordinator`: the training service's coordinator (`serve`) and its client commands.
+
+use clap::{Args, Parser, Subcommand};
+use common::spec::Branch;
+use mdd_coordinator::{bench_exchange, client_commands, serve, state};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "coordinator",
+    version,
+    about = "Coordinator of the mutual-distillation depth training service"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args, Debug)]
+struct Connection {
+    /// gRPC address of the coordinator.
+    #[arg(
+        long,
+        env = "MDD_COORDINATOR",
+        default_value = "http://127.0.0.1:50051"
+    )]
+    coordinator: String,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the coordinator: gRPC (jobs, workers), HTTP (health, dashboard), store and scheduler.
+    Serve(ServeArgs),
+    /// Submit a job file (TOML); prints the job id.
+    Submit {
+        file: PathBuf,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// List jobs.
+    Jobs {
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Show one job.
+    Status {
+        job: String,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Follow a job's progress until it ends.
+    Watch {
+        job: String,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Cancel a job.
+    Cancel {
+        job: String,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Download a branch's newest checkpoint (weights, safetensors).
+    Export {
+        job: String,
+        #[arg(long, default_value = "unsup")]
+        branch: Branch,
+        /// A specific checkpoint step instead of the newest.
+        #[arg(long)]
+        step: Option<u64>,
+        #[arg(short, long)]
+        output: PathBuf,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Time the prediction exchange on loopback for one batch shape.
+    BenchExchange(bench_exchange::BenchArgs),
+}
+
+#[derive(Args, Debug)]
+struct ServeArgs {
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    grpc_addr: SocketAddr,
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    http_addr: SocketAddr,
+    /// Directory of the store and the checkpoint blobs.
+    #[arg(long, default_value = "coordinator-data")]
+    data_dir: PathBuf,
+    /// Dataset paths in job specs must lie under one of these (repeatable; none = any existing path).
+    #[arg(long = "data-root")]
+    data_roots: Vec<PathBuf>,
+    /// A worker silent this long is lost and its job pauses (e.g. 15s, 500ms, 2m).
+    #[arg(long, default_value = "15s", value_parser = parse_duration)]
+    heartbeat_timeout: Duration,
+}
+
+/// `500ms`, `15s`, `2m`, or plain seconds.
+fn parse_duration(s: &str) -> Result<Duration, String> {
+    let (num, scale) = if let Some(n) = s.strip_suffix("ms") {
+        (n, 1e-3)
+    } else if let Some(n) = s.strip_suffix('s') {
+        (n, 1.0)
+    } else if let Some(n) = s.strip_suffix('m') {
+        (n, 60.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a duration (try 15s, 500ms or 2m)"))?;
+    if !(v.is_finite() && v > 0.0 && v * scale <= 86_400.0) {
+        return Err(format!("'{s}' must be between 0 and 24 hours"));
+    }
+    Ok(Duration::from_secs_f64(v * scale))
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        match cli.command {
+            Command::Serve(a) => {
+                let config = state::Config {
+                    data_dir: a.data_dir,
+                    data_roots: a.data_roots,
+                    heartbeat_timeout: a.heartbeat_timeout,
+                };
+                serve::serve(config, a.grpc_addr, a.http_addr).await
+            }
+            Command::Submit { file, conn } => {
+                client_commands::submit(&conn.coordinator, &file).await
+            }
+            Command::Jobs { conn } => client_commands::jobs(&conn.coordinator).await,
+            Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
+            Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,
+            Command::Cancel { job, conn } => client_commands::cancel(&conn.coordinator, &job).await,
+            Command::Export {
+                job,
+                branch,
+                step,
+                output,
+                conn,
+            } => client_commands::export(&conn.coordinator, &job, branch, step, &output).await,
+            Command::BenchExchange(a) => bench_exchange::run(a).await,
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_duration;
+    use std::time::Duration;
+
+    #[test]
+    fn durations_parse_with_units() {
+        assert_eq!(parse_duration("15s").unwrap(), Duration::from_secs(15));
+        assert_eq!(parse_duration("500ms").unwrap(), Duration::from_millis(500));
+        assert_eq!(parse_duration("2m").unwrap(), Duration::from_secs(120));
+        assert_eq!(parse_duration("1.5").unwrap(), Duration::from_millis(1500));
+        assert!(parse_duration("-1s").is_err());
+        assert!(parse_duration("soon").is_err());
+    }
+}

@@ -1,0 +1,27 @@
+//! What the coordinator's operations can fail with; the gRPC layer maps each kind to a status code.
+
+use crate::blobs::BlobError;
+use crate::rendezvous::ExchangeError;
+use crate::store::StoreError;
+use common::spec::SpecError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum CoordError {
+    /// The job spec cannot be used; nothing was stored.
+    #[error(transparent)]
+    InvalidSpec(#[from] SpecError),
+    /// A request that can never succeed as sent (bad field, wrong shape).
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{0}")]
+    NotFound(String),
+    /// A request that does not fit the current state (an ended assignment, a finished job).
+    #[error("{0}")]
+    Stale(String),
+    #[error(transparent)]
+    Exchange(#[from] ExchangeError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Blob(#[from] BlobError),
+}

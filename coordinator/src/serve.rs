@@ -1,0 +1,153 @@
+//! `coordinator serve`: the gRPC services (job, worker, reflection), the HTTP endpoints and the scheduler's
+//! clock over one shared [`Coordinator`], until SIGINT or SIGTERM.
+
+use crate::http;
+use crate::job_service::JobApi;
+use crate::state::{Config, Coordinator};
+use crate::worker_service::WorkerApi;
+use anyhow::Context;
+use common::pb;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+
+/// HTTP/2 flow-control windows large enough that a 6 MB exchange is not throttled into 64 KB round trips.
+const STREAM_WINDOW: u32 = 8 << 20;
+const CONNECTION_WINDOW: u32 = 32 << 20;
+
+/// A coordinator running in this process.
+pub struct Running {
+    pub core: Arc<Coordinator>,
+    pub grpc_addr: SocketAddr,
+    pub http_addr: SocketAddr,
+    stop: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<anyhow::Result<()>>>,
+}
+
+impl Running {
+    /// Stop serving, wait for the servers to finish and flush the store.
+    pub async fn shutdown(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(true);
+        for t in self.tasks {
+            t.await.context("a server task panicked")??;
+        }
+        self.core.store.flush()?;
+        Ok(())
+    }
+}
+
+async fn stopped(mut rx: watch::Receiver<bool>) {
+    // An error means the sender is gone: stop too.
+    let _ = rx.wait_for(|stop| *stop).await;
+}
+
+/// Bind both addresses (port 0 picks a free one) and start serving.
+pub async fn start(
+    config: Config,
+    grpc_addr: SocketAddr,
+    http_addr: SocketAddr,
+) -> anyhow::Result<Running> {
+    let core = Coordinator::open(config.clone())
+        .with_context(|| format!("opening data directory {}", config.data_dir.display()))?;
+    let grpc_listener = TcpListener::bind(grpc_addr)
+        .await
+        .with_context(|| format!("binding the gRPC address {grpc_addr}"))?;
+    let http_listener = TcpListener::bind(http_addr)
+        .await
+        .with_context(|| format!("binding the HTTP address {http_addr}"))?;
+    let grpc_addr = grpc_listener.local_addr()?;
+    let http_addr = http_listener.local_addr()?;
+    let (stop, stop_rx) = watch::channel(false);
+    let mut tasks = Vec::new();
+
+    let clock_core = core.clone();
+    let mut clock_stop = stop_rx.clone();
+    let period =
+        (config.heartbeat_timeout / 10).clamp(Duration::from_millis(50), Duration::from_secs(1));
+    tasks.push(tokio::spawn(async move {
+        let mut every = tokio::time::interval(period);
+        every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                _ = every.tick() => {
+                    if let Err(e) = clock_core.tick(Instant::now()) {
+                        tracing::error!(error = %e, "scheduler tick failed");
+                    }
+                }
+                _ = clock_stop.wait_for(|s| *s) => return Ok(()),
+            }
+        }
+    }));
+
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .context("building the reflection service")?;
+    let jobs = pb::job_service_server::JobServiceServer::new(JobApi::new(core.clone()))
+        .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
+    let workers = pb::worker_service_server::WorkerServiceServer::new(WorkerApi::new(core.clone()))
+        .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
+    // Request authentication (issue 7) wraps these services here, as an interceptor on each.
+    let grpc = tonic::transport::Server::builder()
+        .initial_stream_window_size(STREAM_WINDOW)
+        .initial_connection_window_size(CONNECTION_WINDOW)
+        .add_service(reflection)
+        .add_service(jobs)
+        .add_service(workers);
+    let incoming =
+        tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true));
+    core.set_grpc_serving(true);
+    let grpc_stop = stop_rx.clone();
+    let grpc_core = core.clone();
+    tasks.push(tokio::spawn(async move {
+        let r = grpc
+            .serve_with_incoming_shutdown(incoming, stopped(grpc_stop))
+            .await;
+        grpc_core.set_grpc_serving(false);
+        r.context("the gRPC server failed")
+    }));
+
+    let app = http::router(core.clone());
+    let http_stop = stop_rx.clone();
+    tasks.push(tokio::spawn(async move {
+        axum::serve(http_listener, app)
+            .with_graceful_shutdown(stopped(http_stop))
+            .await
+            .context("the HTTP server failed")
+    }));
+
+    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), "coordinator serving");
+    Ok(Running {
+        core,
+        grpc_addr,
+        http_addr,
+        stop,
+        tasks,
+    })
+}
+
+/// Serve until SIGINT or SIGTERM.
+pub async fn serve(
+    config: Config,
+    grpc_addr: SocketAddr,
+    http_addr: SocketAddr,
+) -> anyhow::Result<()> {
+    let running = start(config, grpc_addr, http_addr).await?;
+    println!(
+        "coordinator: gRPC on {}, HTTP on http://{}",
+        running.grpc_addr, running.http_addr
+    );
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("installing the SIGTERM handler")?;
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => r.context("waiting for SIGINT")?,
+        _ = term.recv() => {}
+    }
+    tracing::info!("shutting down");
+    running.shutdown().await
+}

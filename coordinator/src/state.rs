@@ -1,0 +1,143 @@
+//! The coordinator's shared state: one [`Coordinator`] in an `Arc`, used by the gRPC services, the HTTP
+//! endpoints and the scheduler's clock. Its operations live in `jobs.rs`, `workers.rs`, `exchange.rs`,
+//! `checkpoints.rs` and `scheduler.rs`.
+
+use crate::blobs::BlobStore;
+use crate::error::CoordError;
+use crate::events::{Event, EventBus};
+use crate::live::LiveView;
+use crate::records::{now_ms, JobRecord, JobState};
+use crate::registry::{LiveWorker, Registry};
+use crate::rendezvous::Rendezvous;
+use crate::sled_store::SledStore;
+use crate::store::Store;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// How the coordinator runs.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// Holds `store/` (sled) and `checkpoints/` (blobs).
+    pub data_dir: PathBuf,
+    /// Dataset paths of submitted specs must lie inside one of these (empty = anywhere, but they must exist).
+    pub data_roots: Vec<PathBuf>,
+    /// A worker silent for this long is lost; its job pauses.
+    pub heartbeat_timeout: Duration,
+}
+
+impl Config {
+    /// How often workers are asked to heartbeat: several beats fit in one timeout.
+    pub fn heartbeat_interval(&self) -> Duration {
+        (self.heartbeat_timeout / 5).clamp(Duration::from_millis(100), Duration::from_secs(5))
+    }
+}
+
+pub struct Coordinator {
+    pub config: Config,
+    pub store: Arc<dyn Store>,
+    pub blobs: BlobStore,
+    pub rendezvous: Rendezvous,
+    pub events: EventBus,
+    pub live: LiveView,
+    registry: Mutex<Registry>,
+    grpc_serving: AtomicBool,
+}
+
+impl Coordinator {
+    /// Open the data directory: the sled store and the blob directory.
+    pub fn open(config: Config) -> Result<Arc<Coordinator>, CoordError> {
+        let store = SledStore::open(&config.data_dir.join("store"))?;
+        let blobs = BlobStore::open(&config.data_dir.join("checkpoints"))?;
+        Coordinator::with_store(config, Arc::new(store), blobs)
+    }
+
+    /// Start from what a store holds. Jobs that were running when the coordinator stopped are paused: their
+    /// workers re-register and the scheduler resumes them from their newest checkpoint pair.
+    pub fn with_store(
+        config: Config,
+        store: Arc<dyn Store>,
+        blobs: BlobStore,
+    ) -> Result<Arc<Coordinator>, CoordError> {
+        let mut registry = Registry::default();
+        for mut job in store.jobs()? {
+            if job.state == JobState::Running {
+                job.state = JobState::Paused;
+                job.message = "the coordinator restarted; waiting for workers".into();
+                job.updated_ms = now_ms();
+                store.put_job(&job)?;
+            }
+            registry.jobs.insert(job.id.clone(), job);
+        }
+        Ok(Arc::new(Coordinator {
+            config,
+            store,
+            blobs,
+            rendezvous: Rendezvous::new(),
+            events: EventBus::new(1024),
+            live: LiveView::default(),
+            registry: Mutex::new(registry),
+            grpc_serving: AtomicBool::new(false),
+        }))
+    }
+
+    /// The registry, locked. Held only for short, non-async sections.
+    pub fn registry(&self) -> MutexGuard<'_, Registry> {
+        self.registry
+            .lock()
+            .expect("registry lock poisoned by a panic")
+    }
+
+    /// Write a job's cached record through to the store and tell watchers.
+    pub fn persist_job(&self, job: &mut JobRecord) -> Result<(), CoordError> {
+        job.updated_ms = now_ms();
+        self.store.put_job(job)?;
+        self.events.publish(Event::Status {
+            job_id: job.id.clone(),
+        });
+        Ok(())
+    }
+
+    pub fn persist_worker(&self, worker: &LiveWorker) -> Result<(), CoordError> {
+        self.store.put_worker(&worker.record)?;
+        Ok(())
+    }
+
+    pub fn set_grpc_serving(&self, serving: bool) {
+        self.grpc_serving.store(serving, Ordering::SeqCst);
+    }
+
+    /// Ready to serve: the store answers and the gRPC server is listening.
+    pub fn readiness(&self) -> Result<(), String> {
+        self.store.check().map_err(|e| e.to_string())?;
+        if !self.grpc_serving.load(Ordering::SeqCst) {
+            return Err("the gRPC server is not serving yet".into());
+        }
+        Ok(())
+    }
+
+    /// Periodic work: find lost workers (pausing their jobs) and place waiting jobs.
+    pub fn tick(&self, now: Instant) -> Result<(), CoordError> {
+        let mut reg = self.registry();
+        self.check_liveness(&mut reg, now)?;
+        self.schedule(&mut reg)
+    }
+}
+
+#[cfg(test)]
+pub mod testing {
+    //! A coordinator on a temporary directory for unit tests.
+    use super::*;
+
+    pub fn coordinator(heartbeat_timeout: Duration) -> (tempfile::TempDir, Arc<Coordinator>) {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let c = Coordinator::open(Config {
+            data_dir: dir.path().to_path_buf(),
+            data_roots: vec![],
+            heartbeat_timeout,
+        })
+        .expect("open coordinator");
+        (dir, c)
+    }
+}
