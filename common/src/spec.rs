@@ -130,21 +130,16 @@ pub struct DatasetSpec {
     pub width: usize,
     #[serde(default = "default_height")]
     pub height: usize,
-    /// Synthetic: drives used for training and validation.
+    /// Synthetic: drives in all. With three or more the last is the test drive and the one before it the
+    /// validation drive (with two: drive 1 is the test drive, drive 0 is split 85/15 into train/val).
     #[serde(default = "default_drives")]
     pub drives: usize,
     /// Synthetic: frames per drive.
     #[serde(default = "default_frames_per_drive")]
     pub frames_per_drive: usize,
-    /// Synthetic: held-out drives for the test list (generated from another seed).
-    #[serde(default = "default_test_drives")]
-    pub test_drives: usize,
-    /// Synthetic: seed of the scenes (independent of the job seed, so jobs share data).
+    /// Synthetic: seed of the scenes (independent of the job seed, so the jobs of a sweep share data).
     #[serde(default = "default_data_seed")]
     pub data_seed: u64,
-    /// Synthetic: fraction of training frames held out for validation.
-    #[serde(default = "default_val_fraction")]
-    pub val_fraction: f64,
     /// KITTI: root of the raw tree.
     #[serde(default)]
     pub root: Option<PathBuf>,
@@ -354,14 +349,8 @@ fn default_drives() -> usize {
 fn default_frames_per_drive() -> usize {
     60
 }
-fn default_test_drives() -> usize {
-    1
-}
 fn default_data_seed() -> u64 {
     2022
-}
-fn default_val_fraction() -> f64 {
-    0.1
 }
 fn default_sparse() -> SparseKind {
     SparseKind::Velodyne
@@ -557,17 +546,11 @@ impl JobSpec {
                 if d.drives == 0 || d.drives > 1000 {
                     return Err(e("dataset.drives", "must be between 1 and 1000"));
                 }
-                if d.frames_per_drive < 3 || d.frames_per_drive > 100_000 {
+                if d.frames_per_drive < 5 || d.frames_per_drive > 100_000 {
                     return Err(e(
                         "dataset.frames_per_drive",
-                        "must be between 3 and 100000",
+                        "must be between 5 and 100000",
                     ));
-                }
-                if d.test_drives > 1000 {
-                    return Err(e("dataset.test_drives", "must be at most 1000"));
-                }
-                if !(0.0..1.0).contains(&d.val_fraction) {
-                    return Err(e("dataset.val_fraction", "must be in [0, 1)"));
                 }
             }
             DataSource::Kitti => {

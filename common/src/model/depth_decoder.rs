@@ -1,0 +1,71 @@
+//! Monodepth2's depth decoder layout (16/32/64/128/256 channels, nearest ×2 upsampling, skips), used twice
+//! per branch: once for disparity (sigmoid output) and once for log σ (no activation).
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::conv::{Conv3x3, ConvBlock};
+use super::scaled_channels;
+
+/// What the output head does to its raw values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DecoderOutput {
+    /// sigmoid: a disparity in (0, 1), converted to depth by `disp_to_depth`.
+    Sigmoid,
+    /// raw values: log σ.
+    Identity,
+}
+
+#[derive(Clone, Debug)]
+pub struct DepthDecoder {
+    upconv0: Vec<ConvBlock>,
+    upconv1: Vec<ConvBlock>,
+    heads: Vec<Option<Conv3x3>>,
+    output: DecoderOutput,
+    num_scales: usize,
+}
+
+impl DepthDecoder {
+    /// `enc`: the encoder's five channel counts; `width`: decoder channel multiplier; `num_scales` ≤ 4.
+    pub fn new(enc: [usize; 5], width: f64, num_scales: usize, output: DecoderOutput, vb: VarBuilder) -> Result<Self> {
+        let dec: Vec<usize> = [16, 32, 64, 128, 256].iter().map(|&c| scaled_channels(c, width)).collect();
+        let mut upconv0 = Vec::new();
+        let mut upconv1 = Vec::new();
+        let mut heads = Vec::new();
+        for i in (0..5).rev() {
+            let c_in = if i == 4 { enc[4] } else { dec[i + 1] };
+            upconv0.push(ConvBlock::new(c_in, dec[i], vb.pp(format!("upconv_{i}_0")))?);
+            let skip = if i > 0 { enc[i - 1] } else { 0 };
+            upconv1.push(ConvBlock::new(dec[i] + skip, dec[i], vb.pp(format!("upconv_{i}_1")))?);
+            heads.push(if i < num_scales {
+                Some(Conv3x3::new(dec[i], 1, vb.pp(format!("outconv_{i}")))?)
+            } else {
+                None
+            });
+        }
+        Ok(DepthDecoder { upconv0, upconv1, heads, output, num_scales })
+    }
+
+    /// Outputs per scale, finest first: element s is [B, 1, H/2^s, W/2^s].
+    pub fn forward(&self, feats: &[Tensor]) -> Result<Vec<Tensor>> {
+        let mut x = feats[4].clone();
+        let mut outs = vec![None; self.num_scales];
+        for (k, i) in (0..5).rev().enumerate() {
+            x = self.upconv0[k].forward(&x)?;
+            let (_, _, h, w) = x.dims4()?;
+            x = x.upsample_nearest2d(h * 2, w * 2)?;
+            if i > 0 {
+                x = Tensor::cat(&[&x, &feats[i - 1]], 1)?;
+            }
+            x = self.upconv1[k].forward(&x)?;
+            if let Some(head) = &self.heads[k] {
+                let y = head.forward(&x)?;
+                outs[i] = Some(match self.output {
+                    DecoderOutput::Sigmoid => candle_nn::ops::sigmoid(&y)?,
+                    DecoderOutput::Identity => y,
+                });
+            }
+        }
+        Ok(outs.into_iter().map(|o| o.expect("every scale below num_scales has a head")).collect())
+    }
+}

@@ -1,0 +1,75 @@
+//! Both branches trained in-process with mutual distillation on 2 small samples: their total losses fall by
+//! at least 5× within a bounded number of steps, and the distillation terms are non-zero.
+
+use std::time::Duration;
+
+use candle_core::Device;
+use common::data::{batch_indices, Dataset};
+use common::job::open_job_data;
+use common::peer::InProcessPeer;
+use common::spec::{Branch, JobSpec};
+use common::train::BranchTrainer;
+
+const SPEC: &str = r#"
+name = "overfit"
+kind = "mutual"
+seed = 3
+[dataset]
+width = 64
+height = 32
+drives = 1
+frames_per_drive = 8
+[model]
+encoder_width = 0.25
+decoder_width = 0.5
+[schedule]
+steps = 150
+batch_size = 2
+lr = 1e-3
+metrics_every = 1000
+[sup.augment]
+flip = false
+color_jitter = false
+instance_noise = false
+[unsup.augment]
+flip = false
+color_jitter = false
+"#;
+
+fn run_branch(spec: JobSpec, branch: Branch, mut peer: InProcessPeer) -> Vec<std::collections::BTreeMap<String, f64>> {
+    let data = open_job_data(&spec, branch).expect("synthetic data");
+    let mut trainer = BranchTrainer::new(&spec, branch, &Device::Cpu).expect("trainer");
+    // The same two samples every step.
+    let idx = batch_indices(spec.seed, 0, data.train.len(), 2);
+    let mut out = Vec::new();
+    for step in 0..spec.schedule.steps {
+        let samples = idx.iter().map(|&i| data.train.get(i).expect("sample")).collect();
+        let r = trainer.step(step, samples, Some(&mut peer)).expect("step");
+        assert!(!r.non_finite, "step {step}: {:?}", r.losses);
+        out.push(r.losses);
+    }
+    out
+}
+
+#[test]
+fn mutual_overfit_on_two_samples() {
+    let spec = JobSpec::from_toml(SPEC).unwrap();
+    spec.validate(&[]).unwrap();
+    let (a, b) = InProcessPeer::pair(Duration::from_secs(600));
+    let s2 = spec.clone();
+    let sup = std::thread::spawn(move || run_branch(s2, Branch::Sup, a));
+    let unsup = run_branch(spec, Branch::Unsup, b);
+    let sup = sup.join().unwrap();
+    let first = |v: &[std::collections::BTreeMap<String, f64>], k: &str| v[0][k];
+    let last = |v: &[std::collections::BTreeMap<String, f64>], k: &str| {
+        let tail = &v[v.len() - 5..];
+        tail.iter().map(|m| m[k]).sum::<f64>() / tail.len() as f64
+    };
+    for (name, v) in [("sup", &sup), ("unsup", &unsup)] {
+        let (t0, t1) = (first(v, "total"), last(v, "total"));
+        eprintln!("{name}: total {t0:.4} -> {t1:.4}; first {:?}; last {:?}", v[0], v[v.len() - 1]);
+        assert!(t1 < t0 / 5.0, "{name}: total loss {t0} -> {t1}, not 5x lower");
+    }
+    assert!(sup.iter().all(|m| m["L_S,d"] > 0.0), "sup distillation term must be non-zero");
+    assert!(unsup.iter().all(|m| m["L_U,d"] > 0.0), "unsup distillation term must be non-zero");
+}
