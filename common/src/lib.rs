@@ -1,1 +1,4 @@
-//! placeholder
+//! Shared library of the mutual-distillation depth service.
+
+pub mod gradcheck;
+pub mod ops;

@@ -1,0 +1,31 @@
+//! Differentiable tensor ops that candle 0.11.1 lacks or gets wrong.
+//!
+//! Each op here is built so that `Tensor::backward` gives a correct gradient, and each has a
+//! finite-difference gradient test (see `common/tests/ops_*.rs`):
+//!
+//! * [`sample_bilinear`]: bilinear sampling at pixel coordinates with border padding (the
+//!   warping of the photometric loss), a custom op with a hand-written CPU forward and backward,
+//!   and [`sample_bilinear_composite`], the same function built from candle ops (test oracle and
+//!   fallback on non-CPU devices).
+//! * [`reflect_pad2d`]: PyTorch `ReflectionPad2d`.
+//! * [`box_filter3x3`]: the 3×3 stride-1 mean without padding (`AvgPool2d(3, 1)`, as SSIM uses it).
+//! * [`resize_bilinear`]: bilinear resize with `align_corners = false` (PyTorch
+//!   `F.interpolate(mode="bilinear")`), and [`upsample_nearest2x`].
+//! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool.
+
+mod box_filter;
+mod error;
+mod grid_sample;
+mod grid_sample_composite;
+mod grid_sample_cpu;
+mod max_pool;
+mod reflect_pad;
+mod resize;
+
+pub use box_filter::box_filter3x3;
+pub use error::OpsError;
+pub use grid_sample::{sample_bilinear, sample_bilinear_custom};
+pub use grid_sample_composite::sample_bilinear_composite;
+pub use max_pool::max_pool3x3_s2;
+pub use reflect_pad::reflect_pad2d;
+pub use resize::{interpolation_matrix, resize_bilinear, upsample_nearest2x};
