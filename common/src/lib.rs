@@ -2,5 +2,13 @@
 //! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
 
 pub mod augment_spec;
+pub mod checkpoint;
+pub mod geometry;
+pub mod gradcheck;
+pub mod init;
+pub mod losses;
+pub mod model;
+pub mod ops;
+pub mod optim;
 pub mod peer;
 pub mod spec;
