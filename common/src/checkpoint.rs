@@ -46,50 +46,86 @@ impl Checkpoint {
 
     /// Tensors under a prefix (`model/`, `adam.m/`, ...), keyed by the rest of the name.
     pub fn group(&self, prefix: &str) -> HashMap<&str, &Tensor> {
-        self.tensors.iter().filter_map(|(k, v)| k.strip_prefix(prefix).map(|n| (n, v))).collect()
+        self.tensors
+            .iter()
+            .filter_map(|(k, v)| k.strip_prefix(prefix).map(|n| (n, v)))
+            .collect()
     }
 }
 
 /// Serialise named tensors (any float dtype, stored as f32) with metadata.
-pub fn encode(tensors: &[(String, Tensor)], meta: &BTreeMap<String, String>) -> Result<Vec<u8>, CheckpointError> {
+pub fn encode(
+    tensors: &[(String, Tensor)],
+    meta: &BTreeMap<String, String>,
+) -> Result<Vec<u8>, CheckpointError> {
     let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
     for (name, t) in tensors {
         let v: Vec<f32> = t.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?;
-        bufs.push((name.clone(), t.dims().to_vec(), bytemuck::cast_slice(&v).to_vec()));
+        bufs.push((
+            name.clone(),
+            t.dims().to_vec(),
+            bytemuck::cast_slice(&v).to_vec(),
+        ));
     }
     let views = bufs
         .iter()
         .map(|(n, s, b)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
         .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()
         .map_err(|e| CheckpointError::Format(e.to_string()))?;
-    let mut info: HashMap<String, String> = meta.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let mut info: HashMap<String, String> =
+        meta.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     info.insert("format".into(), FORMAT.into());
-    safetensors::tensor::serialize(views, Some(info)).map_err(|e| CheckpointError::Format(e.to_string()))
+    safetensors::tensor::serialize(views, Some(info))
+        .map_err(|e| CheckpointError::Format(e.to_string()))
 }
 
 /// Parse and check a checkpoint (format tag, dtypes, sizes).
 pub fn decode(bytes: &[u8]) -> Result<Checkpoint, CheckpointError> {
-    let (_, header) =
-        SafeTensors::read_metadata(bytes).map_err(|e| CheckpointError::Corrupt(format!("unreadable header: {e}")))?;
-    let meta: BTreeMap<String, String> =
-        header.metadata().as_ref().map(|m| m.iter().map(|(k, v)| (k.clone(), v.clone())).collect()).unwrap_or_default();
+    let (_, header) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| CheckpointError::Corrupt(format!("unreadable header: {e}")))?;
+    let meta: BTreeMap<String, String> = header
+        .metadata()
+        .as_ref()
+        .map(|m| m.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
+        .unwrap_or_default();
     match meta.get("format") {
         Some(f) if f == FORMAT => {}
-        Some(f) => return Err(CheckpointError::Format(format!("format '{f}', expected '{FORMAT}'"))),
-        None => return Err(CheckpointError::Format("no 'format' metadata (is this a plain safetensors file?)".into())),
+        Some(f) => {
+            return Err(CheckpointError::Format(format!(
+                "format '{f}', expected '{FORMAT}'"
+            )))
+        }
+        None => {
+            return Err(CheckpointError::Format(
+                "no 'format' metadata (is this a plain safetensors file?)".into(),
+            ))
+        }
     }
-    let st = SafeTensors::deserialize(bytes).map_err(|e| CheckpointError::Corrupt(e.to_string()))?;
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| CheckpointError::Corrupt(e.to_string()))?;
     if st.len() > MAX_TENSORS {
-        return Err(CheckpointError::Corrupt(format!("{} tensors (at most {MAX_TENSORS})", st.len())));
+        return Err(CheckpointError::Corrupt(format!(
+            "{} tensors (at most {MAX_TENSORS})",
+            st.len()
+        )));
     }
     let mut tensors = HashMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(CheckpointError::Corrupt(format!("{name}: dtype {:?}, expected F32", view.dtype())));
+            return Err(CheckpointError::Corrupt(format!(
+                "{name}: dtype {:?}, expected F32",
+                view.dtype()
+            )));
         }
-        let data: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let data: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
-            return Err(CheckpointError::Corrupt(format!("{name}: non-finite value at index {bad}")));
+            return Err(CheckpointError::Corrupt(format!(
+                "{name}: non-finite value at index {bad}"
+            )));
         }
         tensors.insert(name, Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
     }
@@ -110,10 +146,16 @@ mod tests {
         assert_eq!(ck.meta_u64("step").unwrap(), 12);
         let w: Vec<Vec<f32>> = ck.group("model/")["w"].to_vec2().unwrap();
         assert_eq!(w, vec![vec![1.0, 2.0], vec![3.0, 4.0]]);
-        assert!(matches!(decode(&bytes[..bytes.len() - 3]), Err(CheckpointError::Corrupt(_))));
+        assert!(matches!(
+            decode(&bytes[..bytes.len() - 3]),
+            Err(CheckpointError::Corrupt(_))
+        ));
         assert!(decode(b"garbage").is_err());
         let plain = safetensors::tensor::serialize(
-            vec![("x".to_string(), TensorView::new(Dtype::F32, vec![1], &[0, 0, 0, 0]).unwrap())],
+            vec![(
+                "x".to_string(),
+                TensorView::new(Dtype::F32, vec![1], &[0, 0, 0, 0]).unwrap(),
+            )],
             None,
         )
         .unwrap();

@@ -46,7 +46,10 @@ pub fn scale_intrinsics(k: &[[f32; 4]; 4], sx: f32, sy: f32) -> [[f32; 4]; 4] {
 
 /// A batch of 4×4 matrices as a [B, 4, 4] tensor.
 pub fn mats_to_tensor(mats: &[[[f32; 4]; 4]], dtype: DType, device: &Device) -> Result<Tensor> {
-    let flat: Vec<f32> = mats.iter().flat_map(|m| m.iter().flat_map(|r| r.iter().copied())).collect();
+    let flat: Vec<f32> = mats
+        .iter()
+        .flat_map(|m| m.iter().flat_map(|r| r.iter().copied()))
+        .collect();
     Tensor::from_vec(flat, (mats.len(), 4, 4), device)?.to_dtype(dtype)
 }
 
@@ -102,7 +105,8 @@ pub fn rot_from_axisangle(vec: &Tensor) -> Result<Tensor> {
     let r21 = (&yzc + &xs)?;
     let r22 = ((&z * &zc)? + &ca)?;
     let entries = [
-        &r00, &r01, &r02, &zero, &r10, &r11, &r12, &zero, &r20, &r21, &r22, &zero, &zero, &zero, &zero, &one,
+        &r00, &r01, &r02, &zero, &r10, &r11, &r12, &zero, &r20, &r21, &r22, &zero, &zero, &zero,
+        &zero, &one,
     ];
     Tensor::cat(&entries, 1)?.reshape((b, 4, 4))
 }
@@ -110,14 +114,23 @@ pub fn rot_from_axisangle(vec: &Tensor) -> Result<Tensor> {
 /// Identity 4×4 with the translation [B, 3] in the last column.
 pub fn translation_matrix(t: &Tensor) -> Result<Tensor> {
     let b = t.dim(0)?;
-    let eye = Tensor::eye(4, t.dtype(), t.device())?.unsqueeze(0)?.broadcast_as((b, 4, 4))?;
+    let eye = Tensor::eye(4, t.dtype(), t.device())?
+        .unsqueeze(0)?
+        .broadcast_as((b, 4, 4))?;
     // Place t in rows 0..3 of column 3 by padding: [B,3] → [B,3,1] → [B,4,4] with zeros elsewhere.
-    let col = t.unsqueeze(2)?.pad_with_zeros(1, 0, 1)?.pad_with_zeros(2, 3, 0)?;
+    let col = t
+        .unsqueeze(2)?
+        .pad_with_zeros(1, 0, 1)?
+        .pad_with_zeros(2, 3, 0)?;
     eye + col
 }
 
 /// Monodepth2's transformation_from_parameters: M = T·R, or with `invert` M = Rᵀ·T(−t).
-pub fn transformation_from_parameters(axisangle: &Tensor, translation: &Tensor, invert: bool) -> Result<Tensor> {
+pub fn transformation_from_parameters(
+    axisangle: &Tensor,
+    translation: &Tensor,
+    invert: bool,
+) -> Result<Tensor> {
     let r = rot_from_axisangle(axisangle)?;
     if invert {
         let rt = r.transpose(1, 2)?.contiguous()?;
@@ -141,7 +154,11 @@ pub fn pixel_grid(h: usize, w: usize, dtype: DType, device: &Device) -> Result<T
 /// Back-project a depth map [B, 1, H, W] with K⁻¹ [B, 4, 4] to homogeneous camera points [B, 4, H·W].
 pub fn backproject(depth: &Tensor, inv_k: &Tensor, grid: &Tensor) -> Result<Tensor> {
     let (b, _, h, w) = depth.dims4()?;
-    let rays = inv_k.narrow(1, 0, 3)?.narrow(2, 0, 3)?.contiguous()?.broadcast_matmul(grid)?; // [B,3,HW]
+    let rays = inv_k
+        .narrow(1, 0, 3)?
+        .narrow(2, 0, 3)?
+        .contiguous()?
+        .broadcast_matmul(grid)?; // [B,3,HW]
     let cam = rays.broadcast_mul(&depth.reshape((b, 1, h * w))?)?;
     let ones = Tensor::ones((b, 1, h * w), depth.dtype(), depth.device())?;
     Tensor::cat(&[&cam, &ones], 1)
@@ -154,7 +171,9 @@ pub fn project(points: &Tensor, k: &Tensor, t: &Tensor, h: usize, w: usize) -> R
     let cam = p.matmul(points)?; // [B,3,N]
     let z = (cam.narrow(1, 2, 1)? + 1e-7)?;
     let pix = cam.narrow(1, 0, 2)?.broadcast_div(&z)?; // [B,2,N]
-    pix.reshape((b, 2, h, w))?.permute((0, 2, 3, 1))?.contiguous()
+    pix.reshape((b, 2, h, w))?
+        .permute((0, 2, 3, 1))?
+        .contiguous()
 }
 
 /// Mean over H and W of a [B, 1, H, W] tensor, kept as [B, 1, 1, 1].
@@ -183,7 +202,10 @@ mod tests {
             }
         }
         let var = candle_core::Var::from_tensor(&aa).unwrap();
-        let loss = rot_from_axisangle(var.as_tensor()).unwrap().sum_all().unwrap();
+        let loss = rot_from_axisangle(var.as_tensor())
+            .unwrap()
+            .sum_all()
+            .unwrap();
         let g = loss.backward().unwrap();
         let gv: Vec<Vec<f64>> = g.get(var.as_tensor()).unwrap().to_vec2().unwrap();
         assert!(gv.iter().flatten().all(|v| v.is_finite()));
@@ -197,14 +219,18 @@ mod tests {
         let want = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
         for i in 0..3 {
             for j in 0..3 {
-                assert!((r[0][i][j] - want[i][j]).abs() < 1e-6, "{i}{j}: {}", r[0][i][j]);
+                assert!(
+                    (r[0][i][j] - want[i][j]).abs() < 1e-6,
+                    "{i}{j}: {}",
+                    r[0][i][j]
+                );
             }
         }
     }
 
     #[test]
     fn axis_angle_gradient_matches_finite_differences() {
-        let aa = t(vec![0.1, -0.2, 0.05, 0.0, 0.0, 0.0], (2, 3));
+        let aa = t(vec![0.1, -0.2, 0.05, 0.3, 0.02, -0.1], (2, 3));
         let tr = t(vec![0.3, 0.1, -0.5, 1.0, 0.0, 0.2], (2, 3));
         for invert in [false, true] {
             let rep = check_gradient(
@@ -216,6 +242,18 @@ mod tests {
             .unwrap();
             assert!(rep.passed(), "invert={invert}: {rep}");
         }
+        // At zero rotation the map is nonlinear on the scale of √ε = 1e-5, so the difference step must be
+        // far smaller than that.
+        let zero = t(vec![0.0; 3], (1, 3));
+        let tr0 = t(vec![0.3, 0.1, -0.5], (1, 3));
+        let rep = check_gradient(
+            |xs| transformation_from_parameters(&xs[0], &tr0, false),
+            &[zero],
+            1e-10,
+            1e-4,
+        )
+        .unwrap();
+        assert!(rep.passed(), "zero rotation: {rep}");
     }
 
     #[test]
@@ -227,7 +265,8 @@ mod tests {
         let p: Vec<Vec<Vec<f64>>> = m.matmul(&mi).unwrap().to_vec3().unwrap();
         for i in 0..4 {
             for j in 0..4 {
-                assert!((p[0][i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-9);
+                // √(Σv² + ε) and the 1e-7 of Monodepth2 leave R orthogonal to about 1e-6.
+                assert!((p[0][i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-5);
             }
         }
     }
@@ -236,14 +275,24 @@ mod tests {
     fn backproject_then_project_with_identity_returns_the_grid() {
         let dev = Device::Cpu;
         let (h, w) = (4, 6);
-        let k = [[5.0, 0.0, 3.0, 0.0], [0.0, 4.0, 2.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let k = [
+            [5.0, 0.0, 3.0, 0.0],
+            [0.0, 4.0, 2.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
         let kt = mats_to_tensor(&[k], DType::F32, &dev).unwrap();
         let ki = mats_to_tensor(&[invert_intrinsics(&k)], DType::F32, &dev).unwrap();
         let eye = mats_to_tensor(&[identity4()], DType::F32, &dev).unwrap();
         let grid = pixel_grid(h, w, DType::F32, &dev).unwrap();
         let depth = Tensor::full(7.5f32, (1, 1, h, w), &dev).unwrap();
         let pts = backproject(&depth, &ki, &grid).unwrap();
-        let pix: Vec<Vec<Vec<f32>>> = project(&pts, &kt, &eye, h, w).unwrap().squeeze(0).unwrap().to_vec3().unwrap();
+        let pix: Vec<Vec<Vec<f32>>> = project(&pts, &kt, &eye, h, w)
+            .unwrap()
+            .squeeze(0)
+            .unwrap()
+            .to_vec3()
+            .unwrap();
         for r in 0..h {
             for c in 0..w {
                 assert!((pix[r][c][0] - c as f32).abs() < 1e-4);

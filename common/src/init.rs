@@ -21,7 +21,10 @@ pub struct SeededVarMap {
 
 impl SeededVarMap {
     pub fn new(seed: u64) -> Self {
-        SeededVarMap { varmap: VarMap::new(), seed }
+        SeededVarMap {
+            varmap: VarMap::new(),
+            seed,
+        }
     }
 
     pub fn varmap(&self) -> &VarMap {
@@ -50,17 +53,36 @@ fn draw(init: Init, shape: &Shape, rng: &mut ChaCha8Rng) -> Vec<f32> {
     match init {
         Init::Const(c) => vec![c as f32; n],
         Init::Randn { mean, stdev } => (0..n)
-            .map(|_| (mean + stdev * StandardNormal.sample(rng) as f64) as f32)
+            .map(|_| {
+                (mean
+                    + stdev * {
+                        let z: f64 = StandardNormal.sample(rng);
+                        z
+                    }) as f32
+            })
             .collect(),
         Init::Uniform { lo, up } => (0..n).map(|_| rng.gen_range(lo..up) as f32).collect(),
-        Init::Kaiming { dist, fan, non_linearity } => {
+        Init::Kaiming {
+            dist,
+            fan,
+            non_linearity,
+        } => {
             let fan = fan_of(fan, shape) as f64;
             let std = non_linearity.gain() / fan.sqrt();
             match dist {
-                NormalOrUniform::Normal => (0..n).map(|_| (std * StandardNormal.sample(rng) as f64) as f32).collect(),
+                NormalOrUniform::Normal => (0..n)
+                    .map(|_| {
+                        (std * {
+                            let z: f64 = StandardNormal.sample(rng);
+                            z
+                        }) as f32
+                    })
+                    .collect(),
                 NormalOrUniform::Uniform => {
                     let bound = 3f64.sqrt() * std;
-                    (0..n).map(|_| rng.gen_range(-bound..bound) as f32).collect()
+                    (0..n)
+                        .map(|_| rng.gen_range(-bound..bound) as f32)
+                        .collect()
                 }
             }
         }
@@ -76,7 +98,11 @@ impl candle_nn::var_builder::SimpleBackend for SeededVarMap {
         let mut data = self.varmap.data().lock().expect("var map lock poisoned");
         if let Some(v) = data.get(name) {
             if v.shape() != &s {
-                candle_core::bail!("variable {name}: shape {:?} requested, {:?} stored", s, v.shape());
+                candle_core::bail!(
+                    "variable {name}: shape {:?} requested, {:?} stored",
+                    s,
+                    v.shape()
+                );
             }
             return Ok(v.as_tensor().clone());
         }
@@ -98,7 +124,11 @@ impl candle_nn::var_builder::SimpleBackend for SeededVarMap {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.varmap.data().lock().expect("var map lock poisoned").contains_key(name)
+        self.varmap
+            .data()
+            .lock()
+            .expect("var map lock poisoned")
+            .contains_key(name)
     }
 }
 
@@ -130,7 +160,16 @@ mod tests {
         let vb_b = b.var_builder(DType::F32, &Device::Cpu);
         let vb_c = c.var_builder(DType::F32, &Device::Cpu);
         let x1 = vb_a.get_with_hints((3, 4), "x", kaiming_fan_out()).unwrap();
-        let _y = vb_b.get_with_hints((2,), "y", Init::Randn { mean: 0., stdev: 1. }).unwrap();
+        let _y = vb_b
+            .get_with_hints(
+                (2,),
+                "y",
+                Init::Randn {
+                    mean: 0.,
+                    stdev: 1.,
+                },
+            )
+            .unwrap();
         let x2 = vb_b.get_with_hints((3, 4), "x", kaiming_fan_out()).unwrap();
         let x3 = vb_c.get_with_hints((3, 4), "x", kaiming_fan_out()).unwrap();
         let v1: Vec<f32> = x1.flatten_all().unwrap().to_vec1().unwrap();

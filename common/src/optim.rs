@@ -20,9 +20,23 @@ pub struct Adam {
 impl Adam {
     pub fn new(mut params: Vec<(String, Var)>, beta1: f64, beta2: f64, eps: f64) -> Result<Self> {
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        let m = params.iter().map(|(_, p)| p.as_tensor().zeros_like()).collect::<Result<Vec<_>>>()?;
-        let v = params.iter().map(|(_, p)| p.as_tensor().zeros_like()).collect::<Result<Vec<_>>>()?;
-        Ok(Adam { params, m, v, t: 0, beta1, beta2, eps })
+        let m = params
+            .iter()
+            .map(|(_, p)| p.as_tensor().zeros_like())
+            .collect::<Result<Vec<_>>>()?;
+        let v = params
+            .iter()
+            .map(|(_, p)| p.as_tensor().zeros_like())
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Adam {
+            params,
+            m,
+            v,
+            t: 0,
+            beta1,
+            beta2,
+            eps,
+        })
     }
 
     /// One update with learning rate `lr`; parameters without a gradient are left alone (their moments too).
@@ -31,7 +45,9 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
         for (i, (_, p)) in self.params.iter().enumerate() {
-            let Some(g) = grads.get(p.as_tensor()) else { continue };
+            let Some(g) = grads.get(p.as_tensor()) else {
+                continue;
+            };
             let m = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?;
             let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
             // PyTorch: p -= lr/bc1 · m / (√v/√bc2 + ε)
@@ -50,11 +66,18 @@ impl Adam {
 
     /// (name, first moment, second moment) for each parameter.
     pub fn state(&self) -> impl Iterator<Item = (&str, &Tensor, &Tensor)> {
-        self.params.iter().zip(self.m.iter().zip(self.v.iter())).map(|((n, _), (m, v))| (n.as_str(), m, v))
+        self.params
+            .iter()
+            .zip(self.m.iter().zip(self.v.iter()))
+            .map(|((n, _), (m, v))| (n.as_str(), m, v))
     }
 
     /// Restore moments and the step count; every parameter must be present with its shape.
-    pub fn restore(&mut self, t: u64, mut get: impl FnMut(&str) -> Option<(Tensor, Tensor)>) -> Result<()> {
+    pub fn restore(
+        &mut self,
+        t: u64,
+        mut get: impl FnMut(&str) -> Option<(Tensor, Tensor)>,
+    ) -> Result<()> {
         let mut m = Vec::with_capacity(self.params.len());
         let mut v = Vec::with_capacity(self.params.len());
         for (name, p) in &self.params {
@@ -62,7 +85,11 @@ impl Adam {
                 candle_core::bail!("optimiser state for {name} is missing from the checkpoint")
             };
             if mi.shape() != p.shape() || vi.shape() != p.shape() {
-                candle_core::bail!("optimiser state for {name} has shape {:?}, parameter {:?}", mi.shape(), p.shape());
+                candle_core::bail!(
+                    "optimiser state for {name} has shape {:?}, parameter {:?}",
+                    mi.shape(),
+                    p.shape()
+                );
             }
             m.push(mi.to_dtype(p.dtype())?);
             v.push(vi.to_dtype(p.dtype())?);
@@ -84,10 +111,16 @@ mod tests {
         // With bias correction the first Adam step is lr·g/(|g| + ε) ≈ lr·sign(g).
         let x = Var::new(&[1.0f64, -2.0], &Device::Cpu).unwrap();
         let mut opt = Adam::new(vec![("x".into(), x.clone())], 0.9, 0.999, 1e-8).unwrap();
-        let loss = (x.as_tensor() * Tensor::new(&[3.0f64, -0.5], &Device::Cpu).unwrap()).unwrap().sum_all().unwrap();
+        let loss = (x.as_tensor() * Tensor::new(&[3.0f64, -0.5], &Device::Cpu).unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap();
         opt.step(&loss.backward().unwrap(), 0.1).unwrap();
         let v: Vec<f64> = x.as_tensor().to_vec1().unwrap();
-        assert!((v[0] - 0.9).abs() < 1e-6 && (v[1] - -1.9).abs() < 1e-6, "{v:?}");
+        assert!(
+            (v[0] - 0.9).abs() < 1e-6 && (v[1] - -1.9).abs() < 1e-6,
+            "{v:?}"
+        );
     }
 
     #[test]
@@ -95,7 +128,12 @@ mod tests {
         let x = Var::new(&[5.0f64], &Device::Cpu).unwrap();
         let mut opt = Adam::new(vec![("x".into(), x.clone())], 0.9, 0.999, 1e-8).unwrap();
         for _ in 0..500 {
-            let loss = (x.as_tensor() - 2.0).unwrap().sqr().unwrap().sum_all().unwrap();
+            let loss = (x.as_tensor() - 2.0)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap();
             opt.step(&loss.backward().unwrap(), 0.05).unwrap();
         }
         let v: Vec<f64> = x.as_tensor().to_vec1().unwrap();

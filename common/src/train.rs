@@ -22,8 +22,8 @@ use crate::losses::{
     uncertainty_weighted,
 };
 use crate::model::{DepthNet, DepthNetConfig, PoseNet};
-use crate::ops::grid_sample::sample_bilinear;
-use crate::ops::resize::resize_bilinear;
+use crate::ops::sample_bilinear;
+use crate::ops::resize_bilinear;
 use crate::optim::Adam;
 use crate::peer::{Peer, PeerError, Prediction};
 use crate::spec::{Branch, JobKind, JobSpec, UnsupMode};

@@ -36,14 +36,21 @@ flip = false
 color_jitter = false
 "#;
 
-fn run_branch(spec: JobSpec, branch: Branch, mut peer: InProcessPeer) -> Vec<std::collections::BTreeMap<String, f64>> {
+fn run_branch(
+    spec: JobSpec,
+    branch: Branch,
+    mut peer: InProcessPeer,
+) -> Vec<std::collections::BTreeMap<String, f64>> {
     let data = open_job_data(&spec, branch).expect("synthetic data");
     let mut trainer = BranchTrainer::new(&spec, branch, &Device::Cpu).expect("trainer");
     // The same two samples every step.
     let idx = batch_indices(spec.seed, 0, data.train.len(), 2);
     let mut out = Vec::new();
     for step in 0..spec.schedule.steps {
-        let samples = idx.iter().map(|&i| data.train.get(i).expect("sample")).collect();
+        let samples = idx
+            .iter()
+            .map(|&i| data.train.get(i).expect("sample"))
+            .collect();
         let r = trainer.step(step, samples, Some(&mut peer)).expect("step");
         assert!(!r.non_finite, "step {step}: {:?}", r.losses);
         out.push(r.losses);
@@ -67,9 +74,22 @@ fn mutual_overfit_on_two_samples() {
     };
     for (name, v) in [("sup", &sup), ("unsup", &unsup)] {
         let (t0, t1) = (first(v, "total"), last(v, "total"));
-        eprintln!("{name}: total {t0:.4} -> {t1:.4}; first {:?}; last {:?}", v[0], v[v.len() - 1]);
-        assert!(t1 < t0 / 5.0, "{name}: total loss {t0} -> {t1}, not 5x lower");
+        eprintln!(
+            "{name}: total {t0:.4} -> {t1:.4}; first {:?}; last {:?}",
+            v[0],
+            v[v.len() - 1]
+        );
+        assert!(
+            t1 < t0 / 5.0,
+            "{name}: total loss {t0} -> {t1}, not 5x lower"
+        );
     }
-    assert!(sup.iter().all(|m| m["L_S,d"] > 0.0), "sup distillation term must be non-zero");
-    assert!(unsup.iter().all(|m| m["L_U,d"] > 0.0), "unsup distillation term must be non-zero");
+    assert!(
+        sup.iter().all(|m| m["L_S,d"] > 0.0),
+        "sup distillation term must be non-zero"
+    );
+    assert!(
+        unsup.iter().all(|m| m["L_U,d"] > 0.0),
+        "unsup distillation term must be non-zero"
+    );
 }

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use candle_core::{DType, Device, Tensor, Var};
 use common::data::{Dataset, Sample};
 use common::job::open_job_data;
-use common::ops::grid_sample::sample_bilinear;
+use common::ops::sample_bilinear;
 use common::spec::{Branch, JobSpec};
 use common::train::BranchTrainer;
 

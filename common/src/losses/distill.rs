@@ -37,18 +37,26 @@ pub fn distillation(
     if norm <= 0.0 {
         return (diff * 0.0)?.sum_all();
     }
-    ((diff * weight)?.sum_all()? / norm)
+    (diff * weight)?.sum_all()? / norm
 }
 
 /// 1 where the per-image min-max normalised σ leaves a confidence 1 − u above τ.
 fn confident_mask(log_sigma: &Tensor, tau: f64) -> Result<Tensor> {
     let (b, c, h, w) = log_sigma.dims4()?;
-    let sigma: Vec<f32> = log_sigma.exp()?.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?;
+    let sigma: Vec<f32> = log_sigma
+        .exp()?
+        .to_dtype(DType::F32)?
+        .flatten_all()?
+        .to_vec1()?;
     let per = c * h * w;
     let mut mask = vec![0f32; sigma.len()];
     for i in 0..b {
         let img = &sigma[i * per..(i + 1) * per];
-        let (lo, hi) = img.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+        let (lo, hi) = img
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                (l.min(v), h.max(v))
+            });
         let range = (hi - lo).max(1e-12);
         for (j, &v) in img.iter().enumerate() {
             let u = (v - lo) / range;
@@ -77,7 +85,12 @@ mod tests {
     #[test]
     fn hand_computed_values() {
         let (s, t, ls) = setup();
-        let v = |var| distillation(&s, &t, &ls, var, 0.1).unwrap().to_scalar::<f64>().unwrap();
+        let v = |var| {
+            distillation(&s, &t, &ls, var, 0.1)
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap()
+        };
         // UW: (1 + 1 + 3 + 1)/(1 + .5 + 1 + .25) = 6/2.75
         assert!((v(DistillVariant::Uw) - 6.0 / 2.75).abs() < 1e-12);
         assert!((v(DistillVariant::Plain) - 2.5).abs() < 1e-12);
@@ -93,10 +106,16 @@ mod tests {
         let sv = Var::from_tensor(&s).unwrap();
         let tv = Var::from_tensor(&t).unwrap();
         let lv = Var::from_tensor(&ls).unwrap();
-        let g = distillation(sv.as_tensor(), tv.as_tensor(), lv.as_tensor(), DistillVariant::Uw, 0.1)
-            .unwrap()
-            .backward()
-            .unwrap();
+        let g = distillation(
+            sv.as_tensor(),
+            tv.as_tensor(),
+            lv.as_tensor(),
+            DistillVariant::Uw,
+            0.1,
+        )
+        .unwrap()
+        .backward()
+        .unwrap();
         assert!(g.get(sv.as_tensor()).is_some());
         assert!(g.get(tv.as_tensor()).is_none());
         assert!(g.get(lv.as_tensor()).is_none());
@@ -106,8 +125,19 @@ mod tests {
     fn gradient_matches_finite_differences() {
         let (_, t, ls) = setup();
         let s = Tensor::new(&[[[[10.3f64, 12.2], [7.1, 4.4]]]], &Device::Cpu).unwrap();
-        for var in [DistillVariant::Uw, DistillVariant::Ut, DistillVariant::Uwt, DistillVariant::Plain] {
-            let rep = check_gradient(|xs| distillation(&xs[0], &t, &ls, var, 0.1), &[s.clone()], 1e-6, 1e-6).unwrap();
+        for var in [
+            DistillVariant::Uw,
+            DistillVariant::Ut,
+            DistillVariant::Uwt,
+            DistillVariant::Plain,
+        ] {
+            let rep = check_gradient(
+                |xs| distillation(&xs[0], &t, &ls, var, 0.1),
+                &[s.clone()],
+                1e-6,
+                1e-6,
+            )
+            .unwrap();
             assert!(rep.passed(), "{var:?}: {rep}");
         }
     }

@@ -33,7 +33,12 @@ mod tests {
         let c1 = 1e-4;
         let ssim = (1.0 - (0.24 + c1) / (0.40 + c1)) / 2.0;
         let want = 0.85 * ssim + 0.15 * 0.4;
-        let got: Vec<f64> = photometric_error(&a, &b, 0.85).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let got: Vec<f64> = photometric_error(&a, &b, 0.85)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         assert_eq!(got.len(), 16);
         assert!(got.iter().all(|v| (v - want).abs() < 1e-12));
     }
@@ -43,7 +48,12 @@ mod tests {
         let dev = Device::Cpu;
         let a = Tensor::new(&[[[[1.0f32, 5.0]]]], &dev).unwrap();
         let b = Tensor::new(&[[[[3.0f32, 2.0]]]], &dev).unwrap();
-        let m: Vec<f32> = min_reprojection(&[a, b]).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let m: Vec<f32> = min_reprojection(&[a, b])
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         assert_eq!(m, vec![1.0, 2.0]);
     }
 
@@ -52,12 +62,23 @@ mod tests {
         let dev = Device::Cpu;
         let x = Tensor::rand(0f64, 1f64, (1, 3, 4, 5), &dev).unwrap();
         let y = Tensor::rand(0f64, 1f64, (1, 3, 4, 5), &dev).unwrap();
-        let rep = check_gradient(|xs| photometric_error(&xs[0], &xs[1], 0.85), &[x.clone(), y.clone()], 1e-6, 1e-4)
-            .unwrap();
+        let rep = check_gradient(
+            |xs| photometric_error(&xs[0], &xs[1], 0.85),
+            &[x.clone(), y.clone()],
+            1e-6,
+            1e-4,
+        )
+        .unwrap();
         assert!(rep.passed(), "{rep}");
         let e1 = Tensor::rand(0f64, 1f64, (1, 1, 3, 3), &dev).unwrap();
         let e2 = Tensor::rand(0f64, 1f64, (1, 1, 3, 3), &dev).unwrap();
-        let rep = check_gradient(|xs| min_reprojection(&[xs[0].clone(), xs[1].clone()]), &[e1, e2], 1e-6, 1e-5).unwrap();
+        let rep = check_gradient(
+            |xs| min_reprojection(&[xs[0].clone(), xs[1].clone()]),
+            &[e1, e2],
+            1e-6,
+            1e-5,
+        )
+        .unwrap();
         assert!(rep.passed(), "{rep}");
     }
 }

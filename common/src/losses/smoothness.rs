@@ -10,8 +10,12 @@ pub fn edge_aware_smoothness(disp: &Tensor, img: &Tensor) -> Result<Tensor> {
     let d = disp.broadcast_div(&(mean + 1e-7)?)?;
     let gx = (d.narrow(3, 0, w - 1)? - d.narrow(3, 1, w - 1)?)?.abs()?;
     let gy = (d.narrow(2, 0, h - 1)? - d.narrow(2, 1, h - 1)?)?.abs()?;
-    let ix = (img.narrow(3, 0, w - 1)? - img.narrow(3, 1, w - 1)?)?.abs()?.mean_keepdim(1)?;
-    let iy = (img.narrow(2, 0, h - 1)? - img.narrow(2, 1, h - 1)?)?.abs()?.mean_keepdim(1)?;
+    let ix = (img.narrow(3, 0, w - 1)? - img.narrow(3, 1, w - 1)?)?
+        .abs()?
+        .mean_keepdim(1)?;
+    let iy = (img.narrow(2, 0, h - 1)? - img.narrow(2, 1, h - 1)?)?
+        .abs()?
+        .mean_keepdim(1)?;
     let sx = (gx * ix.neg()?.exp()?)?.mean_all()?;
     let sy = (gy * iy.neg()?.exp()?)?.mean_all()?;
     sx + sy
@@ -30,11 +34,17 @@ mod tests {
         let dev = Device::Cpu;
         let disp = Tensor::new(&[[[[1.0f64, 3.0], [1.0, 3.0]]]], &dev).unwrap();
         let img = Tensor::zeros((1, 3, 2, 2), candle_core::DType::F64, &dev).unwrap();
-        let v = edge_aware_smoothness(&disp, &img).unwrap().to_scalar::<f64>().unwrap();
+        let v = edge_aware_smoothness(&disp, &img)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
         assert!((v - 1.0).abs() < 1e-6, "{v}");
         // An image edge of 1 between the columns on every channel damps gx by exp(−1).
         let img = Tensor::new(&[[[[0.0f64, 1.0], [0.0, 1.0]]; 3]], &dev).unwrap();
-        let v = edge_aware_smoothness(&disp, &img).unwrap().to_scalar::<f64>().unwrap();
+        let v = edge_aware_smoothness(&disp, &img)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
         assert!((v - (-1.0f64).exp()).abs() < 1e-6, "{v}");
     }
 

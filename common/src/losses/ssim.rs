@@ -3,8 +3,8 @@
 
 use candle_core::{Result, Tensor};
 
-use crate::ops::box_filter::box_filter3x3;
-use crate::ops::reflect_pad::reflect_pad2d;
+use crate::ops::box_filter3x3;
+use crate::ops::reflect_pad2d;
 
 const C1: f64 = 0.01 * 0.01;
 const C2: f64 = 0.03 * 0.03;
@@ -20,7 +20,7 @@ pub fn ssim_term(x: &Tensor, y: &Tensor) -> Result<Tensor> {
     let sigma_xy = (box_filter3x3(&(&x * &y)?)? - (&mu_x * &mu_y)?)?;
     let n = ((((&mu_x * &mu_y)? * 2.0)? + C1)? * ((sigma_xy * 2.0)? + C2)?)?;
     let d = (((mu_x.sqr()? + mu_y.sqr()?)? + C1)? * ((sigma_x + sigma_y)? + C2)?)?;
-    let s = ((1.0 - (n / d)?)? / 2.0)?;
+    let s = ((n / d)?.affine(-0.5, 0.5))?;
     s.clamp(0.0, 1.0)
 }
 
@@ -34,7 +34,13 @@ mod tests {
     fn identical_images_give_zero() {
         let x = Tensor::rand(0f32, 1f32, (2, 3, 8, 9), &Device::Cpu).unwrap();
         let s = ssim_term(&x, &x).unwrap();
-        let m = s.abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let m = s
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(m < 1e-5, "{m}");
     }
 
@@ -45,8 +51,16 @@ mod tests {
         let a = Tensor::full(0.2f64, (1, 1, 4, 4), &dev).unwrap();
         let b = Tensor::full(0.6f64, (1, 1, 4, 4), &dev).unwrap();
         let want = (1.0 - (2.0 * 0.2 * 0.6 + C1) / (0.04 + 0.36 + C1)) / 2.0;
-        let got: Vec<f64> = ssim_term(&a, &b).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-        assert!(got.iter().all(|v| (v - want).abs() < 1e-12), "{want} vs {got:?}");
+        let got: Vec<f64> = ssim_term(&a, &b)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert!(
+            got.iter().all(|v| (v - want).abs() < 1e-12),
+            "{want} vs {got:?}"
+        );
     }
 
     #[test]

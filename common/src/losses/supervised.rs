@@ -21,7 +21,10 @@ impl SupervisedTerms {
 /// Validity mask of a sparse depth map (1 where gt > 0) and its count of ones.
 fn gt_mask(gt: &Tensor) -> Result<(Tensor, f64)> {
     let mask = gt.gt(0.0)?.to_dtype(gt.dtype())?;
-    let n = mask.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+    let n = mask
+        .sum_all()?
+        .to_dtype(candle_core::DType::F64)?
+        .to_scalar::<f64>()?;
     Ok((mask, n))
 }
 
@@ -48,7 +51,10 @@ pub fn supervised_nll(
         }
         _ => None,
     };
-    Ok(SupervisedTerms { likelihood, filtering })
+    Ok(SupervisedTerms {
+        likelihood,
+        filtering,
+    })
 }
 
 /// The plain sparse L1 of the naive combined baseline: (1/N_D) Σ_{Ω_D} |D − D_GT|.
@@ -78,7 +84,10 @@ mod tests {
         let filt = t.filtering.as_ref().unwrap().to_scalar::<f64>().unwrap();
         assert!((lik - (2.0 + 1.5 * l2)).abs() < 1e-12, "{lik}");
         assert!((filt - (3.0 + 1.5 * l2)).abs() < 1e-12, "{filt}");
-        assert!(supervised_nll(&d, &s, &gt, 3.0, None).unwrap().filtering.is_none());
+        assert!(supervised_nll(&d, &s, &gt, 3.0, None)
+            .unwrap()
+            .filtering
+            .is_none());
         let l1 = supervised_l1(&d, &gt).unwrap().to_scalar::<f64>().unwrap();
         assert!((l1 - 3.0).abs() < 1e-12);
     }
@@ -88,7 +97,15 @@ mod tests {
         let dev = Device::Cpu;
         let d = Tensor::rand(1f64, 20f64, (1, 1, 3, 4), &dev).unwrap();
         let s = Tensor::rand(-1f64, 1f64, (1, 1, 3, 4), &dev).unwrap();
-        let gt = Tensor::new(&[[[[5.0f64, 0.0, 7.0, 0.0], [0.0, 3.0, 0.0, 0.0], [9.0, 0.0, 0.0, 11.0]]]], &dev).unwrap();
+        let gt = Tensor::new(
+            &[[[
+                [5.0f64, 0.0, 7.0, 0.0],
+                [0.0, 3.0, 0.0, 0.0],
+                [9.0, 0.0, 0.0, 11.0],
+            ]]],
+            &dev,
+        )
+        .unwrap();
         let rep = check_gradient(
             |xs| supervised_nll(&xs[0], &xs[1], &gt, 3.0, Some(10.0))?.total(),
             &[d.clone(), s.clone()],

@@ -20,13 +20,25 @@ mod tests {
         let l2 = 2f64.ln();
         let e = Tensor::new(&[[[[0.3f64, 0.1]]]], &dev).unwrap();
         let s = Tensor::new(&[[[[0.0f64, l2]]]], &dev).unwrap();
-        let v = uncertainty_weighted(&e, &s, 0.03).unwrap().to_scalar::<f64>().unwrap();
+        let v = uncertainty_weighted(&e, &s, 0.03)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
         assert!((v - (0.3 + 0.05 + 0.03 * l2) / 2.0).abs() < 1e-12);
         // d/ds (e e^{−s} + μ s) = 0 at σ = e/μ: the gradient vanishes there.
         let e = Tensor::new(&[[[[0.12f64]]]], &dev).unwrap();
         let s = candle_core::Var::new(&[[[[(0.12f64 / 0.03).ln()]]]], &dev).unwrap();
-        let g = uncertainty_weighted(&e, s.as_tensor(), 0.03).unwrap().backward().unwrap();
-        let gs = g.get(s.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let g = uncertainty_weighted(&e, s.as_tensor(), 0.03)
+            .unwrap()
+            .backward()
+            .unwrap();
+        let gs = g
+            .get(s.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         assert!(gs[0].abs() < 1e-12);
     }
 
@@ -35,7 +47,13 @@ mod tests {
         let dev = Device::Cpu;
         let e = Tensor::rand(0f64, 1f64, (1, 1, 3, 4), &dev).unwrap();
         let s = Tensor::rand(-1f64, 2f64, (1, 1, 3, 4), &dev).unwrap();
-        let rep = check_gradient(|xs| uncertainty_weighted(&xs[0], &xs[1], 0.03), &[e, s], 1e-6, 1e-5).unwrap();
+        let rep = check_gradient(
+            |xs| uncertainty_weighted(&xs[0], &xs[1], 0.03),
+            &[e, s],
+            1e-6,
+            1e-5,
+        )
+        .unwrap();
         assert!(rep.passed(), "{rep}");
     }
 }

@@ -5,7 +5,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{Conv2d, Conv2dConfig, VarBuilder};
 
 use crate::init::torch_default_conv;
-use crate::ops::reflect_pad::reflect_pad2d;
+use crate::ops::reflect_pad2d;
 
 /// A convolution with PyTorch's default initialisation.
 pub fn conv2d(
@@ -19,8 +19,20 @@ pub fn conv2d(
 ) -> Result<Conv2d> {
     let fan_in = c_in * k * k;
     let w = vb.get_with_hints((c_out, c_in, k, k), "weight", torch_default_conv(fan_in))?;
-    let b = if bias { Some(vb.get_with_hints(c_out, "bias", torch_default_conv(fan_in))?) } else { None };
-    Ok(Conv2d::new(w, b, Conv2dConfig { padding, stride, ..Default::default() }))
+    let b = if bias {
+        Some(vb.get_with_hints(c_out, "bias", torch_default_conv(fan_in))?)
+    } else {
+        None
+    };
+    Ok(Conv2d::new(
+        w,
+        b,
+        Conv2dConfig {
+            padding,
+            stride,
+            ..Default::default()
+        },
+    ))
 }
 
 /// Reflection padding of 1, then a 3×3 convolution with bias.
@@ -31,7 +43,9 @@ pub struct Conv3x3 {
 
 impl Conv3x3 {
     pub fn new(c_in: usize, c_out: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Conv3x3 { conv: conv2d(c_in, c_out, 3, 1, 0, true, vb.pp("conv"))? })
+        Ok(Conv3x3 {
+            conv: conv2d(c_in, c_out, 3, 1, 0, true, vb.pp("conv"))?,
+        })
     }
 }
 
@@ -49,7 +63,9 @@ pub struct ConvBlock {
 
 impl ConvBlock {
     pub fn new(c_in: usize, c_out: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(ConvBlock { conv: Conv3x3::new(c_in, c_out, vb.pp("conv"))? })
+        Ok(ConvBlock {
+            conv: Conv3x3::new(c_in, c_out, vb.pp("conv"))?,
+        })
     }
 }
 

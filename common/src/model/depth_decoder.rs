@@ -27,23 +27,46 @@ pub struct DepthDecoder {
 
 impl DepthDecoder {
     /// `enc`: the encoder's five channel counts; `width`: decoder channel multiplier; `num_scales` ≤ 4.
-    pub fn new(enc: [usize; 5], width: f64, num_scales: usize, output: DecoderOutput, vb: VarBuilder) -> Result<Self> {
-        let dec: Vec<usize> = [16, 32, 64, 128, 256].iter().map(|&c| scaled_channels(c, width)).collect();
+    pub fn new(
+        enc: [usize; 5],
+        width: f64,
+        num_scales: usize,
+        output: DecoderOutput,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let dec: Vec<usize> = [16, 32, 64, 128, 256]
+            .iter()
+            .map(|&c| scaled_channels(c, width))
+            .collect();
         let mut upconv0 = Vec::new();
         let mut upconv1 = Vec::new();
         let mut heads = Vec::new();
         for i in (0..5).rev() {
             let c_in = if i == 4 { enc[4] } else { dec[i + 1] };
-            upconv0.push(ConvBlock::new(c_in, dec[i], vb.pp(format!("upconv_{i}_0")))?);
+            upconv0.push(ConvBlock::new(
+                c_in,
+                dec[i],
+                vb.pp(format!("upconv_{i}_0")),
+            )?);
             let skip = if i > 0 { enc[i - 1] } else { 0 };
-            upconv1.push(ConvBlock::new(dec[i] + skip, dec[i], vb.pp(format!("upconv_{i}_1")))?);
+            upconv1.push(ConvBlock::new(
+                dec[i] + skip,
+                dec[i],
+                vb.pp(format!("upconv_{i}_1")),
+            )?);
             heads.push(if i < num_scales {
                 Some(Conv3x3::new(dec[i], 1, vb.pp(format!("outconv_{i}")))?)
             } else {
                 None
             });
         }
-        Ok(DepthDecoder { upconv0, upconv1, heads, output, num_scales })
+        Ok(DepthDecoder {
+            upconv0,
+            upconv1,
+            heads,
+            output,
+            num_scales,
+        })
     }
 
     /// Outputs per scale, finest first: element s is [B, 1, H/2^s, W/2^s].
@@ -66,6 +89,9 @@ impl DepthDecoder {
                 });
             }
         }
-        Ok(outs.into_iter().map(|o| o.expect("every scale below num_scales has a head")).collect())
+        Ok(outs
+            .into_iter()
+            .map(|o| o.expect("every scale below num_scales has a head"))
+            .collect())
     }
 }

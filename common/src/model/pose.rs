@@ -38,7 +38,10 @@ impl PoseDecoder {
         let x = self.pose2.forward(&x)?;
         let out = (x.mean(D::Minus1)?.mean(D::Minus1)? * 0.01)?; // [B, 6·frames]
         let b = out.dim(0)?;
-        let out = out.reshape((b, self.frames, 6))?.narrow(1, 0, 1)?.squeeze(1)?;
+        let out = out
+            .reshape((b, self.frames, 6))?
+            .narrow(1, 0, 1)?
+            .squeeze(1)?;
         Ok((out.narrow(1, 0, 3)?, out.narrow(1, 3, 3)?))
     }
 }
@@ -53,8 +56,13 @@ pub struct PoseNet {
 impl PoseNet {
     /// Parameters live under `pose_encoder.` and `pose.` of `vb`.
     pub fn new(encoder_width: f64, decoder_width: f64, vb: VarBuilder) -> Result<Self> {
-        let encoder =
-            ResnetEncoder::new(&ResnetEncoderConfig { width: encoder_width, input_frames: 2 }, vb.pp("pose_encoder"))?;
+        let encoder = ResnetEncoder::new(
+            &ResnetEncoderConfig {
+                width: encoder_width,
+                input_frames: 2,
+            },
+            vb.pp("pose_encoder"),
+        )?;
         let decoder = PoseDecoder::new(encoder.num_ch()[4], decoder_width, 2, vb.pp("pose"))?;
         Ok(PoseNet { encoder, decoder })
     }

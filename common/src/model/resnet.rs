@@ -5,7 +5,7 @@ use candle_nn::{batch_norm, BatchNorm, BatchNormConfig, Conv2d, Conv2dConfig, Va
 
 use super::scaled_channels;
 use crate::init::kaiming_fan_out;
-use crate::ops::max_pool::max_pool3x3_s2;
+use crate::ops::max_pool3x3_s2;
 
 /// Shape of the encoder.
 #[derive(Clone, Debug, PartialEq)]
@@ -18,17 +18,44 @@ pub struct ResnetEncoderConfig {
 
 impl Default for ResnetEncoderConfig {
     fn default() -> Self {
-        ResnetEncoderConfig { width: 1.0, input_frames: 1 }
+        ResnetEncoderConfig {
+            width: 1.0,
+            input_frames: 1,
+        }
     }
 }
 
-fn conv_no_bias(c_in: usize, c_out: usize, k: usize, stride: usize, padding: usize, vb: VarBuilder) -> Result<Conv2d> {
+fn conv_no_bias(
+    c_in: usize,
+    c_out: usize,
+    k: usize,
+    stride: usize,
+    padding: usize,
+    vb: VarBuilder,
+) -> Result<Conv2d> {
     let w = vb.get_with_hints((c_out, c_in, k, k), "weight", kaiming_fan_out())?;
-    Ok(Conv2d::new(w, None, Conv2dConfig { padding, stride, ..Default::default() }))
+    Ok(Conv2d::new(
+        w,
+        None,
+        Conv2dConfig {
+            padding,
+            stride,
+            ..Default::default()
+        },
+    ))
 }
 
 fn bn(c: usize, vb: VarBuilder) -> Result<BatchNorm> {
-    batch_norm(c, BatchNormConfig { eps: 1e-5, remove_mean: true, affine: true, momentum: 0.1 }, vb)
+    batch_norm(
+        c,
+        BatchNormConfig {
+            eps: 1e-5,
+            remove_mean: true,
+            affine: true,
+            momentum: 0.1,
+        },
+        vb,
+    )
 }
 
 /// torchvision's BasicBlock: two 3×3 convs with BatchNorm, and a 1×1 downsample on the skip when needed.
@@ -99,7 +126,12 @@ impl ResnetEncoder {
             ]);
             c_in = c_out;
         }
-        Ok(ResnetEncoder { conv1, bn1, layers, num_ch })
+        Ok(ResnetEncoder {
+            conv1,
+            bn1,
+            layers,
+            num_ch,
+        })
     }
 
     /// Channels of the five feature maps.
