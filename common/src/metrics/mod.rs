@@ -4,10 +4,17 @@
 pub mod depth;
 pub mod error;
 pub mod map_view;
+pub mod post_process;
+pub mod protocol;
 pub mod quantile;
 pub mod resize;
 
 pub use depth::{compute_errors, DepthMetrics, DepthMetricsMean};
 pub use error::MetricsError;
 pub use map_view::MapView;
+pub use post_process::{flip_horizontal, post_process_disparity};
+pub use protocol::{
+    evaluate_batch, evaluate_image, garg_crop, prepare_image, BatchEval, EvalOptions, EvalSplit,
+    ImageEval, PreparedImage,
+};
 pub use resize::resize_inter_linear;
