@@ -1,5 +1,11 @@
 //! Evaluation: the seven Eigen depth metrics under Monodepth2's protocol, and AUSE/AURG of a
 //! predicted uncertainty (Poggi et al. 2020). Plain Rust on `f32` slices; no tensors.
+//!
+//! A typical use, per image: [`protocol::prepare_image`] (resize, mask, scale, clamp), then
+//! [`depth::compute_errors`] on its output and, with an uncertainty map resized to the ground
+//! truth's size by [`resize::resize_inter_linear`] and gathered at
+//! [`protocol::PreparedImage::indices`], [`uncertainty::compute_aucs`]; average both over images.
+//! [`protocol::evaluate_batch`] does the depth part for a whole set.
 
 pub mod depth;
 pub mod error;
@@ -8,6 +14,7 @@ pub mod post_process;
 pub mod protocol;
 pub mod quantile;
 pub mod resize;
+pub mod uncertainty;
 
 pub use depth::{compute_errors, DepthMetrics, DepthMetricsMean};
 pub use error::MetricsError;
@@ -18,3 +25,4 @@ pub use protocol::{
     ImageEval, PreparedImage,
 };
 pub use resize::resize_inter_linear;
+pub use uncertainty::{compute_aucs, UncertaintyMetrics, UncertaintyMetricsMean};
