@@ -1,1 +1,31 @@
-fn main() {}
+//! The worker binary: training (merged in by the lead) and tool subcommands.
+
+mod cmd_synth;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "worker", about = "Mutual-distillation depth worker and tools")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write the synthetic KITTI-like dataset to disk.
+    Synth(cmd_synth::SynthArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Synth(args) => cmd_synth::run(&args),
+    }
+}
