@@ -1,16 +1,19 @@
 //! Everything the coordinator and the workers share: the job spec, the networks and the differentiable ops
 //! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
 
-pub mod augment_spec;
 pub mod checkpoint;
+pub mod data;
 pub mod geometry;
 pub mod gradcheck;
 pub mod init;
+pub mod job;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod npy;
 pub mod ops;
 pub mod optim;
 pub mod peer;
 pub mod spec;
+pub mod train;
 pub mod viz;

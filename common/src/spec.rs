@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Component, Path, PathBuf};
 
-pub use crate::augment_spec::AugmentSpec;
+pub use crate::data::AugmentSpec;
 
 /// Largest spec text accepted, in bytes.
 pub const MAX_SPEC_BYTES: usize = 64 * 1024;

@@ -11,19 +11,23 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::checkpoint::{self, CheckpointError};
-use crate::data::{augment, DataError, FrameId, Image, Sample, Side};
+use crate::data::{augment, DataError, Dataset, FrameId, Image, Sample, Side};
 use crate::geometry::{
-    backproject, disp_to_depth, invert_intrinsics, mats_to_tensor, pixel_grid, project, stereo_transform,
-    transformation_from_parameters,
+    backproject, disp_to_depth, invert_intrinsics, mats_to_tensor, pixel_grid, project,
+    stereo_transform, transformation_from_parameters,
 };
 use crate::init::SeededVarMap;
 use crate::losses::{
-    distillation, edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1, supervised_nll,
-    uncertainty_weighted,
+    distillation, edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1,
+    supervised_nll, uncertainty_weighted,
+};
+use crate::metrics::{
+    compute_aucs, compute_errors, prepare_image, resize_inter_linear, DepthMetrics,
+    DepthMetricsMean, EvalOptions, EvalSplit, MapView, UncertaintyMetricsMean,
 };
 use crate::model::{DepthNet, DepthNetConfig, PoseNet};
-use crate::ops::sample_bilinear;
 use crate::ops::resize_bilinear;
+use crate::ops::sample_bilinear;
 use crate::optim::Adam;
 use crate::peer::{Peer, PeerError, Prediction};
 use crate::spec::{Branch, JobKind, JobSpec, UnsupMode};
@@ -39,7 +43,12 @@ pub enum TrainError {
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error("{count} steps had a non-finite loss (limit {limit}); last at step {step}: {terms}")]
-    NonFinite { count: u32, limit: u32, step: u64, terms: String },
+    NonFinite {
+        count: u32,
+        limit: u32,
+        step: u64,
+        terms: String,
+    },
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
@@ -137,7 +146,11 @@ const DTYPE: DType = DType::F32;
 impl BranchTrainer {
     pub fn new(spec: &JobSpec, branch: Branch, device: &Device) -> Result<Self, TrainError> {
         let role = Role::of(spec.kind, branch);
-        let vars = SeededVarMap::new(spec.seed.wrapping_mul(31).wrapping_add(branch.index() as u64));
+        let vars = SeededVarMap::new(
+            spec.seed
+                .wrapping_mul(31)
+                .wrapping_add(branch.index() as u64),
+        );
         let vb = vars.var_builder(DTYPE, device);
         let cfg = DepthNetConfig {
             encoder_width: spec.model.encoder_width,
@@ -147,7 +160,11 @@ impl BranchTrainer {
         let net = DepthNet::new(&cfg, vb.clone())?;
         let needs_pose = role.uses_photometric() && spec.loss.unsup_mode != UnsupMode::S;
         let pose = if needs_pose {
-            Some(PoseNet::new(spec.model.encoder_width, spec.model.decoder_width, vb.clone())?)
+            Some(PoseNet::new(
+                spec.model.encoder_width,
+                spec.model.decoder_width,
+                vb.clone(),
+            )?)
         } else {
             None
         };
@@ -200,7 +217,11 @@ impl BranchTrainer {
     ) -> Result<StepReport, TrainError> {
         let t0 = Instant::now();
         let report_now = step % self.spec.schedule.metrics_every == 0;
-        let thumbnail_png = if report_now { samples.first().map(thumbnail).transpose()? } else { None };
+        let thumbnail_png = if report_now {
+            samples.first().map(thumbnail).transpose()?
+        } else {
+            None
+        };
         let batch = self.prepare(step, samples)?;
         let out = self.net.forward_t(&batch.color_aug[&FrameId::Cur], true)?;
         let (min_d, max_d) = (self.spec.model.min_depth, self.spec.model.max_depth);
@@ -212,7 +233,11 @@ impl BranchTrainer {
             full.push((disp_to_depth(&d, min_d, max_d)?.1, s));
         }
         let ours = self.prediction(step, &batch, &full[0].0, &full[0].1)?;
-        let preview = if report_now { Some(first_of(&ours)) } else { None };
+        let preview = if report_now {
+            Some(first_of(&ours))
+        } else {
+            None
+        };
         let mut exchange_ms = 0.0;
         let teacher = match peer {
             Some(peer) if self.spec.kind == JobKind::Mutual => {
@@ -223,12 +248,18 @@ impl BranchTrainer {
             }
             _ => None,
         };
-        let teacher = if self.spec.loss.distill { teacher } else { None };
+        let teacher = if self.spec.loss.distill {
+            teacher
+        } else {
+            None
+        };
 
         let mut terms: BTreeMap<String, Tensor> = BTreeMap::new();
         let total = match self.role {
             Role::Sup => self.sup_loss(&batch, &full, teacher.as_ref(), &mut terms)?,
-            Role::Unsup => self.unsup_loss(step, &batch, &out.disp, &full, teacher.as_ref(), &mut terms)?,
+            Role::Unsup => {
+                self.unsup_loss(step, &batch, &out.disp, &full, teacher.as_ref(), &mut terms)?
+            }
             Role::Combined => self.unsup_loss(step, &batch, &out.disp, &full, None, &mut terms)?,
         };
         terms.insert("total".into(), total.clone());
@@ -240,11 +271,20 @@ impl BranchTrainer {
         let non_finite = losses.values().any(|v| !v.is_finite());
         if non_finite {
             self.bad_steps += 1;
-            let desc = losses.iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(", ");
+            let desc = losses
+                .iter()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect::<Vec<_>>()
+                .join(", ");
             tracing::warn!(step, branch = %self.branch, losses = %desc, "non-finite loss: step refused, no update");
             let limit = self.spec.schedule.max_bad_steps;
             if self.bad_steps > limit {
-                return Err(TrainError::NonFinite { count: self.bad_steps, limit, step, terms: desc });
+                return Err(TrainError::NonFinite {
+                    count: self.bad_steps,
+                    limit,
+                    step,
+                    terms: desc,
+                });
             }
         } else {
             let grads = total.backward()?;
@@ -271,8 +311,15 @@ impl BranchTrainer {
         terms: &mut BTreeMap<String, Tensor>,
     ) -> Result<Tensor, TrainError> {
         let l = &self.spec.loss;
-        let gt = batch.sparse.as_ref().ok_or_else(|| TrainError::Batch("the sup branch needs sparse depth".into()))?;
-        let filter_m = if l.unprojected_filtering { Some(l.filter_m) } else { None };
+        let gt = batch
+            .sparse
+            .as_ref()
+            .ok_or_else(|| TrainError::Batch("the sup branch needs sparse depth".into()))?;
+        let filter_m = if l.unprojected_filtering {
+            Some(l.filter_m)
+        } else {
+            None
+        };
         let n = full.len() as f64;
         let mut lik = Vec::new();
         let mut filt = Vec::new();
@@ -320,12 +367,21 @@ impl BranchTrainer {
         if let Some(pose) = &self.pose {
             for f in [FrameId::Prev, FrameId::Next] {
                 let (a, b) = if f == FrameId::Prev {
-                    (&batch.color_aug[&FrameId::Prev], &batch.color_aug[&FrameId::Cur])
+                    (
+                        &batch.color_aug[&FrameId::Prev],
+                        &batch.color_aug[&FrameId::Cur],
+                    )
                 } else {
-                    (&batch.color_aug[&FrameId::Cur], &batch.color_aug[&FrameId::Next])
+                    (
+                        &batch.color_aug[&FrameId::Cur],
+                        &batch.color_aug[&FrameId::Next],
+                    )
                 };
                 let (aa, t) = pose.forward_t(a, b, true)?;
-                sources.push((f, transformation_from_parameters(&aa, &t, f == FrameId::Prev)?));
+                sources.push((
+                    f,
+                    transformation_from_parameters(&aa, &t, f == FrameId::Prev)?,
+                ));
             }
         }
         if matches!(l.unsup_mode, UnsupMode::S | UnsupMode::MS) {
@@ -334,12 +390,20 @@ impl BranchTrainer {
         // Identity errors for auto-masking, with Monodepth2's 1e-5 noise to break ties (seeded by the step).
         let mut identity = Vec::new();
         if l.automask {
-            let mut rng = ChaCha8Rng::seed_from_u64(self.spec.seed ^ (step << 8) ^ (self.branch.index() as u64 + 17));
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.spec.seed ^ (step << 8) ^ (self.branch.index() as u64 + 17),
+            );
             for (f, _) in &sources {
                 let pe = photometric_error(&batch.color[f], target, l.alpha)?;
                 let n = pe.elem_count();
-                let noise: Vec<f32> = (0..n).map(|_| 1e-5 * StandardNormal.sample(&mut rng) as f32).collect();
-                identity.push((pe + Tensor::from_vec(noise, pe.shape(), &self.device)?)?);
+                let noise: Vec<f32> = (0..n)
+                    .map(|_| {
+                        let z: f32 = StandardNormal.sample(&mut rng);
+                        1e-5 * z
+                    })
+                    .collect();
+                let noise = Tensor::from_vec(noise, pe.shape(), &self.device)?;
+                identity.push((pe + noise)?);
             }
         }
         let n = full.len() as f64;
@@ -361,17 +425,26 @@ impl BranchTrainer {
                 _ => uncertainty_weighted(&to_optimise, log_sigma, l.mu_u)?,
             });
             let (_, _, hs, ws) = disp_s.dims4()?;
-            let img_s = if s == 0 { target.clone() } else { resize_bilinear(target, hs, ws)? };
+            let img_s = if s == 0 {
+                target.clone()
+            } else {
+                resize_bilinear(target, hs, ws)?
+            };
             smooth.push((edge_aware_smoothness(disp_s, &img_s)? / 2f64.powi(s as i32))?);
             if self.role == Role::Combined {
-                let gt = batch.sparse.as_ref().ok_or_else(|| TrainError::Batch("combined loss needs sparse depth".into()))?;
+                let gt = batch
+                    .sparse
+                    .as_ref()
+                    .ok_or_else(|| TrainError::Batch("combined loss needs sparse depth".into()))?;
                 l1.push(supervised_l1(depth, gt)?);
             }
             if let Some((td, ts)) = teacher {
                 dist.push(distillation(depth, td, ts, l.distill_variant, l.tau)?);
             }
         }
-        let mean = |v: &[Tensor]| -> Result<Tensor, TrainError> { Ok((Tensor::stack(v, 0)?.sum_all()? / n)?) };
+        let mean = |v: &[Tensor]| -> Result<Tensor, TrainError> {
+            Ok((Tensor::stack(v, 0)?.sum_all()? / n)?)
+        };
         let photo = mean(&photo)?;
         let smooth = mean(&smooth)?;
         terms.insert("L_smooth".into(), smooth.clone());
@@ -412,7 +485,10 @@ impl BranchTrainer {
         for (i, sample) in samples.into_iter().enumerate() {
             for f in &frames {
                 let img = sample.frames.get(f).ok_or_else(|| {
-                    TrainError::Batch(format!("sample {} has no {f:?} frame, which this branch needs", sample.id))
+                    TrainError::Batch(format!(
+                        "sample {} has no {f:?} frame, which this branch needs",
+                        sample.id
+                    ))
                 })?;
                 if (img.c, img.h, img.w) != (3, h, w) {
                     return Err(TrainError::Batch(format!(
@@ -430,21 +506,43 @@ impl BranchTrainer {
                             sample.id, d.h, d.w
                         )))
                     }
-                    None => return Err(TrainError::Batch(format!("sample {} has no sparse depth", sample.id))),
+                    None => {
+                        return Err(TrainError::Batch(format!(
+                            "sample {} has no sparse depth",
+                            sample.id
+                        )))
+                    }
                 }
             }
-            let a = augment(sample, aug_spec, self.spec.seed, self.branch.index(), step, i);
+            let a = augment(
+                sample,
+                aug_spec,
+                self.spec.seed,
+                self.branch.index(),
+                step,
+                i,
+            );
             let s = &a.sample;
             ids.push(s.id.clone());
             flipped.push(a.flipped);
             for f in &frames {
-                color.entry(*f).or_default().extend_from_slice(&s.frames[f].data);
+                color
+                    .entry(*f)
+                    .or_default()
+                    .extend_from_slice(&s.frames[f].data);
                 let net = a.net_input.get(f).unwrap_or(&s.frames[f]);
-                color_aug.entry(*f).or_default().extend_from_slice(&net.data);
+                color_aug
+                    .entry(*f)
+                    .or_default()
+                    .extend_from_slice(&net.data);
             }
             ks.push(s.k);
             inv_ks.push(invert_intrinsics(&s.k));
-            stereo.push(stereo_transform(s.baseline, matches!(s.side, Side::Left), a.flipped));
+            stereo.push(stereo_transform(
+                s.baseline,
+                matches!(s.side, Side::Left),
+                a.flipped,
+            ));
             if self.role.uses_lidar() {
                 if let Some(d) = &s.sparse_depth {
                     sparse.extend_from_slice(&d.data);
@@ -453,9 +551,19 @@ impl BranchTrainer {
         }
         let dev = &self.device;
         let to_t = |v: Vec<f32>| Tensor::from_vec(v, (b, 3, h, w), dev);
-        let color = color.into_iter().map(|(f, v)| Ok((f, to_t(v)?))).collect::<candle_core::Result<_>>()?;
-        let color_aug = color_aug.into_iter().map(|(f, v)| Ok((f, to_t(v)?))).collect::<candle_core::Result<_>>()?;
-        let sparse = if self.role.uses_lidar() { Some(Tensor::from_vec(sparse, (b, 1, h, w), dev)?) } else { None };
+        let color = color
+            .into_iter()
+            .map(|(f, v)| Ok((f, to_t(v)?)))
+            .collect::<candle_core::Result<_>>()?;
+        let color_aug = color_aug
+            .into_iter()
+            .map(|(f, v)| Ok((f, to_t(v)?)))
+            .collect::<candle_core::Result<_>>()?;
+        let sparse = if self.role.uses_lidar() {
+            Some(Tensor::from_vec(sparse, (b, 1, h, w), dev)?)
+        } else {
+            None
+        };
         Ok(Batch {
             ids,
             flipped,
@@ -472,7 +580,13 @@ impl BranchTrainer {
     }
 
     /// Our detached full-resolution predictions in the canonical orientation.
-    fn prediction(&self, step: u64, batch: &Batch, depth: &Tensor, log_sigma: &Tensor) -> Result<Prediction, TrainError> {
+    fn prediction(
+        &self,
+        step: u64,
+        batch: &Batch,
+        depth: &Tensor,
+        log_sigma: &Tensor,
+    ) -> Result<Prediction, TrainError> {
         let mut d: Vec<f32> = depth.detach().flatten_all()?.to_vec1()?;
         let mut s: Vec<f32> = log_sigma.detach().flatten_all()?.to_vec1()?;
         flip_maps(&mut d, &batch.flipped, batch.h, batch.w);
@@ -489,13 +603,20 @@ impl BranchTrainer {
     }
 
     /// The peer's canonical maps in our (possibly flipped) view, as constants.
-    fn teacher_tensors(&self, batch: &Batch, p: &Prediction) -> Result<(Tensor, Tensor), TrainError> {
+    fn teacher_tensors(
+        &self,
+        batch: &Batch,
+        p: &Prediction,
+    ) -> Result<(Tensor, Tensor), TrainError> {
         let mut d = p.depth.clone();
         let mut s = p.log_sigma.clone();
         flip_maps(&mut d, &batch.flipped, batch.h, batch.w);
         flip_maps(&mut s, &batch.flipped, batch.h, batch.w);
         let shape = (batch.b, 1, batch.h, batch.w);
-        Ok((Tensor::from_vec(d, shape, &self.device)?, Tensor::from_vec(s, shape, &self.device)?))
+        Ok((
+            Tensor::from_vec(d, shape, &self.device)?,
+            Tensor::from_vec(s, shape, &self.device)?,
+        ))
     }
 
     /// Predict full-resolution depth (metres) and log σ for one image of the training size, in eval mode.
@@ -503,10 +624,27 @@ impl BranchTrainer {
         predict_with(&self.net, img, &self.spec, &self.device)
     }
 
+    /// Evaluate this branch (eval mode, no augmentation) on up to `limit` samples of `data` (0 = all).
+    pub fn evaluate(&self, data: &dyn Dataset, limit: usize) -> Result<EvalReport, TrainError> {
+        evaluate_net(
+            &self.net,
+            &self.spec,
+            self.branch,
+            &self.device,
+            data,
+            limit,
+        )
+    }
+
     /// Serialise weights, BatchNorm statistics, Adam moments, step and seeds.
     pub fn save_checkpoint(&self) -> Result<Vec<u8>, TrainError> {
         let mut tensors: Vec<(String, Tensor)> = Vec::new();
-        let data = self.vars.varmap().data().lock().expect("var map lock poisoned");
+        let data = self
+            .vars
+            .varmap()
+            .data()
+            .lock()
+            .expect("var map lock poisoned");
         let mut names: Vec<&String> = data.keys().collect();
         names.sort();
         for n in names {
@@ -533,7 +671,11 @@ impl BranchTrainer {
         let ck = checkpoint::decode(bytes)?;
         let branch = ck.meta("branch")?;
         if branch != self.branch.as_str() {
-            return Err(CheckpointError::Mismatch(format!("checkpoint is of the {branch} branch, this is {}", self.branch)).into());
+            return Err(CheckpointError::Mismatch(format!(
+                "checkpoint is of the {branch} branch, this is {}",
+                self.branch
+            ))
+            .into());
         }
         load_model_vars(&self.vars, &ck)?;
         let m = ck.group("adam.m/");
@@ -541,7 +683,10 @@ impl BranchTrainer {
         let dev = self.device.clone();
         self.adam
             .restore(ck.meta_u64("adam_t")?, |n| {
-                Some((m.get(n)?.to_device(&dev).ok()?, v.get(n)?.to_device(&dev).ok()?))
+                Some((
+                    m.get(n)?.to_device(&dev).ok()?,
+                    v.get(n)?.to_device(&dev).ok()?,
+                ))
             })
             .map_err(|e| CheckpointError::Mismatch(e.to_string()))?;
         self.next_step = ck.meta_u64("next_step")?;
@@ -569,7 +714,10 @@ pub fn load_model_vars(vars: &SeededVarMap, ck: &checkpoint::Checkpoint) -> Resu
         var.set(&t.to_device(var.device())?.to_dtype(var.dtype())?)?;
     }
     if let Some(extra) = model.keys().find(|k| !data.contains_key(**k)) {
-        return Err(CheckpointError::Mismatch(format!("checkpoint has parameter {extra} that the network lacks")).into());
+        return Err(CheckpointError::Mismatch(format!(
+            "checkpoint has parameter {extra} that the network lacks"
+        ))
+        .into());
     }
     Ok(())
 }
@@ -588,7 +736,10 @@ impl LoadedModel {
         let ck = checkpoint::decode(bytes)?;
         let spec = JobSpec::from_toml(ck.meta("spec")?)
             .map_err(|e| CheckpointError::Corrupt(format!("embedded job spec: {e}")))?;
-        let branch: Branch = ck.meta("branch")?.parse().map_err(CheckpointError::Corrupt)?;
+        let branch: Branch = ck
+            .meta("branch")?
+            .parse()
+            .map_err(CheckpointError::Corrupt)?;
         let vars = SeededVarMap::new(0);
         let vb = vars.var_builder(DTYPE, device);
         let cfg = DepthNetConfig {
@@ -601,7 +752,13 @@ impl LoadedModel {
             PoseNet::new(spec.model.encoder_width, spec.model.decoder_width, vb)?;
         }
         load_model_vars(&vars, &ck)?;
-        Ok(LoadedModel { next_step: ck.meta_u64("next_step")?, spec, branch, net, device: device.clone() })
+        Ok(LoadedModel {
+            next_step: ck.meta_u64("next_step")?,
+            spec,
+            branch,
+            net,
+            device: device.clone(),
+        })
     }
 
     pub fn predict(&self, img: &Image) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
@@ -610,14 +767,108 @@ impl LoadedModel {
 }
 
 /// Eval-mode forward of one image at the network's size: (depth in metres, log σ), each h×w.
-pub fn predict_with(net: &DepthNet, img: &Image, spec: &JobSpec, dev: &Device) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+pub fn predict_with(
+    net: &DepthNet,
+    img: &Image,
+    spec: &JobSpec,
+    dev: &Device,
+) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
     if img.c != 3 || img.h % 32 != 0 || img.w % 32 != 0 {
-        return Err(TrainError::Batch(format!("image {}x{}x{}: need 3 channels and sides divisible by 32", img.c, img.h, img.w)));
+        return Err(TrainError::Batch(format!(
+            "image {}x{}x{}: need 3 channels and sides divisible by 32",
+            img.c, img.h, img.w
+        )));
     }
     let x = Tensor::from_vec(img.data.clone(), (1, 3, img.h, img.w), dev)?;
     let out = net.forward_t(&x, false)?;
     let (_, depth) = disp_to_depth(&out.disp[0], spec.model.min_depth, spec.model.max_depth)?;
-    Ok((depth.flatten_all()?.to_vec1()?, out.log_sigma[0].flatten_all()?.to_vec1()?))
+    Ok((
+        depth.flatten_all()?.to_vec1()?,
+        out.log_sigma[0].flatten_all()?.to_vec1()?,
+    ))
+}
+
+/// The mean depth metrics and uncertainty AUSE/AURG (abs_rel) of a branch over a list.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct EvalReport {
+    pub metrics: DepthMetrics,
+    pub ause: Option<f64>,
+    pub aurg: Option<f64>,
+    pub images: usize,
+    /// Whether per-image median scaling was applied (mono-only models have no metric scale).
+    pub median_scaling: bool,
+}
+
+/// How a branch's depth is evaluated: metric (no scaling) unless it was trained on monocular video alone
+/// without LiDAR, which leaves its scale free (Monodepth2's median scaling then applies).
+pub fn eval_options_for(spec: &JobSpec, branch: Branch) -> EvalOptions {
+    let split = match spec.dataset.source {
+        crate::spec::DataSource::Synthetic => EvalSplit::Other,
+        crate::spec::DataSource::Kitti => EvalSplit::Eigen,
+    };
+    let role = Role::of(spec.kind, branch);
+    let scale_free =
+        role == Role::Unsup && spec.loss.unsup_mode == UnsupMode::M && spec.kind != JobKind::Mutual;
+    if scale_free {
+        EvalOptions::mono(split)
+    } else {
+        EvalOptions::metric(split)
+    }
+}
+
+pub fn evaluate_net(
+    net: &DepthNet,
+    spec: &JobSpec,
+    branch: Branch,
+    dev: &Device,
+    data: &dyn Dataset,
+    limit: usize,
+) -> Result<EvalReport, TrainError> {
+    let opts = eval_options_for(spec, branch);
+    let n = if limit == 0 {
+        data.len()
+    } else {
+        limit.min(data.len())
+    };
+    let mut depth_mean = DepthMetricsMean::new();
+    let mut unc_mean = UncertaintyMetricsMean::new();
+    let metric_err =
+        |e: crate::metrics::MetricsError| TrainError::Batch(format!("evaluation: {e}"));
+    for i in 0..n {
+        let sample = data.get(i)?;
+        let gt = sample.gt_depth.as_ref().ok_or_else(|| {
+            TrainError::Batch(format!(
+                "sample {} has no ground truth to evaluate against",
+                sample.id
+            ))
+        })?;
+        let img = sample
+            .frames
+            .get(&FrameId::Cur)
+            .ok_or_else(|| TrainError::Batch(format!("sample {} has no image", sample.id)))?;
+        let x = Tensor::from_vec(img.data.clone(), (1, 3, img.h, img.w), dev)?;
+        let out = net.forward_t(&x, false)?;
+        let (scaled, _) = disp_to_depth(&out.disp[0], spec.model.min_depth, spec.model.max_depth)?;
+        let disp: Vec<f32> = scaled.flatten_all()?.to_vec1()?;
+        let sigma: Vec<f32> = out.log_sigma[0].exp()?.flatten_all()?.to_vec1()?;
+        let gt_view = MapView::new("ground truth", &gt.data, gt.w, gt.h).map_err(metric_err)?;
+        let disp_view = MapView::new("disparity", &disp, img.w, img.h).map_err(metric_err)?;
+        let prepared = prepare_image(gt_view, disp_view, &opts).map_err(metric_err)?;
+        depth_mean.push(&compute_errors(&prepared.gt, &prepared.pred).map_err(metric_err)?);
+        let sigma_view = MapView::new("uncertainty", &sigma, img.w, img.h).map_err(metric_err)?;
+        let sigma_full = resize_inter_linear(sigma_view, gt.w, gt.h).map_err(metric_err)?;
+        let unc: Vec<f32> = prepared.indices.iter().map(|&j| sigma_full[j]).collect();
+        unc_mean.push(&compute_aucs(&prepared.gt, &prepared.pred, &unc).map_err(metric_err)?);
+    }
+    let metrics = depth_mean.mean().map_err(metric_err)?;
+    let unc = unc_mean.mean().map_err(metric_err)?;
+    Ok(EvalReport {
+        metrics,
+        ause: Some(unc.abs_rel.ause),
+        aurg: Some(unc.abs_rel.aurg),
+        images: n,
+        median_scaling: opts.median_scaling,
+    })
 }
 
 /// All variables except BatchNorm running statistics (updated by the forward pass, not by Adam).
@@ -664,7 +915,10 @@ fn first_of(p: &Prediction) -> Prediction {
 
 /// A PNG of a sample's current frame at half size at most 320 wide.
 fn thumbnail(s: &Sample) -> Result<Vec<u8>, TrainError> {
-    let img = s.frames.get(&FrameId::Cur).ok_or_else(|| TrainError::Batch(format!("sample {} has no current frame", s.id)))?;
+    let img = s
+        .frames
+        .get(&FrameId::Cur)
+        .ok_or_else(|| TrainError::Batch(format!("sample {} has no current frame", s.id)))?;
     let step = (img.w / 320).max(2);
     let (tw, th) = (img.w / step, img.h / step);
     let mut rgb = image::RgbImage::new(tw as u32, th as u32);
