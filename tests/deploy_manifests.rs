@@ -231,6 +231,22 @@ fn container_port(container: &Value, name: &str) -> u16 {
         })
 }
 
+/// Every `httpGet.path` anywhere in a document.
+fn http_get_paths(v: &Value, out: &mut BTreeSet<String>) {
+    match v {
+        Value::Mapping(m) => {
+            for (key, value) in m {
+                if key.as_str() == Some("httpGet") {
+                    out.insert(str_of(&value["path"], "httpGet.path").to_string());
+                }
+                http_get_paths(value, out);
+            }
+        }
+        Value::Sequence(items) => items.iter().for_each(|i| http_get_paths(i, out)),
+        _ => {}
+    }
+}
+
 /// The listen address a container's command gives its health endpoints.
 fn health_listen_addr(args: &[String]) -> &str {
     flag_value(args, "--http-addr")
@@ -296,15 +312,14 @@ fn probes_name_the_served_health_endpoints_on_the_served_ports() {
             let who = format!("{} container {:?}", name_of(workload), c["name"]);
             let args = strings(&c["args"], "args");
             let served_port = port_of(health_listen_addr(&args));
-            for (probe, expected) in [
-                ("startupProbe", Some(LIVENESS_PATH)),
-                ("livenessProbe", Some(LIVENESS_PATH)),
-                ("readinessProbe", Some(READINESS_PATH)),
+            for (probe, expected, required) in [
+                ("startupProbe", LIVENESS_PATH, false),
+                ("livenessProbe", LIVENESS_PATH, true),
+                ("readinessProbe", READINESS_PATH, true),
             ] {
                 let get = &c[probe]["httpGet"];
                 if get.is_null() {
-                    assert_ne!(probe, "livenessProbe", "{who} has no liveness probe");
-                    assert_ne!(probe, "readinessProbe", "{who} has no readiness probe");
+                    assert!(!required, "{who} has no {probe}");
                     continue;
                 }
                 let path = str_of(&get["path"], "httpGet.path");
@@ -312,7 +327,7 @@ fn probes_name_the_served_health_endpoints_on_the_served_ports() {
                     HEALTH_PATHS.contains(&path),
                     "{who}: {probe} path {path} is not served"
                 );
-                assert_eq!(Some(path), expected, "{who}: {probe}");
+                assert_eq!(path, expected, "{who}: {probe}");
                 let port = match &get["port"] {
                     Value::String(name) => container_port(c, name),
                     Value::Number(n) => n
@@ -328,6 +343,17 @@ fn probes_name_the_served_health_endpoints_on_the_served_ports() {
             }
         }
     }
+    // Wherever an HTTP probe appears (any container list, any variant), it names exactly the served paths.
+    let mut named = BTreeSet::new();
+    for doc in &docs {
+        http_get_paths(doc, &mut named);
+    }
+    for doc in yaml_file(&k8s_dir().join("gpu/worker-gpu.yaml")) {
+        http_get_paths(&doc, &mut named);
+    }
+    let served: BTreeSet<String> = HEALTH_PATHS.iter().map(|p| p.to_string()).collect();
+    assert_eq!(named, served, "the probe paths named in deploy/k8s");
+
     let coordinator = find(&docs, "StatefulSet", "mdd-coordinator");
     let annotations = &coordinator["spec"]["template"]["metadata"]["annotations"];
     let scrape_path = str_of(&annotations["prometheus.io/path"], "prometheus.io/path");
@@ -519,8 +545,7 @@ fn render(kubectl: &Path) -> (tempfile::TempDir, PathBuf, PathBuf) {
     std::fs::create_dir_all(k8s.join("base/secrets")).expect("create the secrets dir");
     std::fs::write(k8s.join("base/secrets/token"), "test-token-not-a-secret\n")
         .expect("write the test token");
-    let mut outputs = Vec::new();
-    for (variant, dir) in [("cpu", k8s.clone()), ("gpu", k8s.join("gpu"))] {
+    let render_variant = |variant: &str, dir: &Path| -> PathBuf {
         let rendered = run_tool(
             kubectl,
             &["kustomize", dir.to_str().expect("a UTF-8 temp path")],
@@ -528,10 +553,10 @@ fn render(kubectl: &Path) -> (tempfile::TempDir, PathBuf, PathBuf) {
         );
         let out = tmp.path().join(format!("rendered-{variant}.yaml"));
         std::fs::write(&out, rendered).expect("write the rendered manifests");
-        outputs.push(out);
-    }
-    let gpu = outputs.pop().expect("two outputs");
-    let cpu = outputs.pop().expect("two outputs");
+        out
+    };
+    let cpu = render_variant("cpu", &k8s);
+    let gpu = render_variant("gpu", &k8s.join("gpu"));
     (tmp, cpu, gpu)
 }
 
