@@ -529,11 +529,11 @@ impl JobSpec {
             ));
         }
         let d = &self.dataset;
-        if d.width < 32 || d.height < 32 || d.width % 32 != 0 || d.height % 32 != 0 {
+        if d.width < 64 || d.height < 64 || d.width % 32 != 0 || d.height % 32 != 0 {
             return Err(e(
                 "dataset.width",
                 format!(
-                    "{}x{}: width and height must be multiples of 32 and at least 32",
+                    "{}x{}: width and height must be multiples of 32 and at least 64 (the encoder's deepest features are 1/32 of the image and need 2 pixels for reflection padding)",
                     d.width, d.height
                 ),
             ));

@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use candle_core::Device;
-use common::data::{batch_indices, Dataset};
+use common::data::{batch_indices, Dataset as _};
 use common::job::open_job_data;
 use common::peer::InProcessPeer;
 use common::spec::{Branch, JobSpec};
@@ -15,8 +15,8 @@ name = "overfit"
 kind = "mutual"
 seed = 3
 [dataset]
-width = 64
-height = 32
+width = 96
+height = 64
 drives = 1
 frames_per_drive = 8
 [model]
