@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use candle_core::Device;
-use common::data::{batch_indices, Dataset as _};
+use common::data::batch_indices;
 use common::job::open_job_data;
 use common::peer::InProcessPeer;
 use common::spec::{Branch, JobSpec};
