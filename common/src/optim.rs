@@ -48,12 +48,14 @@ impl Adam {
             let Some(g) = grads.get(p.as_tensor()) else {
                 continue;
             };
-            let m = ((&self.m[i] * self.beta1)? + (g * (1.0 - self.beta1))?)?;
-            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?;
+            // Gradients can carry the backward graph: the moments must not keep it alive across steps.
+            let g = g.detach();
+            let m = ((&self.m[i] * self.beta1)? + (&g * (1.0 - self.beta1))?)?.detach();
+            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
             // PyTorch: p -= lr/bc1 · m / (√v/√bc2 + ε)
             let denom = ((v.sqrt()? / bc2.sqrt())? + self.eps)?;
             let update = ((&m / denom)? * (lr / bc1))?;
-            p.set(&p.as_tensor().sub(&update)?)?;
+            p.set(&p.as_tensor().sub(&update)?.detach())?;
             self.m[i] = m;
             self.v[i] = v;
         }

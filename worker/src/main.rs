@@ -1,5 +1,6 @@
 //! The worker binary: training (merged in by the lead) and tool subcommands.
 
+mod cmd_bench;
 mod cmd_synth;
 
 use clap::{Parser, Subcommand};
@@ -15,6 +16,8 @@ struct Cli {
 enum Command {
     /// Write the synthetic KITTI-like dataset to disk.
     Synth(cmd_synth::SynthArgs),
+    /// Time one branch's inference and training step, and the bilinear sampler (use a release build).
+    Bench(cmd_bench::BenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,5 +30,6 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Synth(args) => cmd_synth::run(&args),
+        Command::Bench(args) => cmd_bench::run(&args),
     }
 }
