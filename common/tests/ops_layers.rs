@@ -2,10 +2,11 @@
 //! 3×3/s2 max-pool: known values worked out by hand, direct-loop references, and
 //! finite-difference gradients.
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{DType, Device, Tensor, Var};
 use common::gradcheck::check_gradient;
 use common::ops::{
-    box_filter3x3, max_pool3x3_s2, reflect_pad2d, resize_bilinear, upsample_nearest2x,
+    box_filter3x3, max_pool3x3_s2, max_pool3x3_s2_composite, reflect_mean3x3, reflect_pad2d,
+    resize_bilinear, upsample_nearest2x,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -230,32 +231,41 @@ fn max_pool_reference(data: &[f64], planes: usize, h: usize, w: usize) -> (Vec<f
     (values, argmax)
 }
 
+type Op = fn(&Tensor) -> candle_core::Result<Tensor>;
+
+const MAX_POOLS: [(&str, Op); 2] = [
+    ("custom op", max_pool3x3_s2),
+    ("composite", max_pool3x3_s2_composite),
+];
+
 #[test]
 fn max_pool_matches_direct_loop_in_value_and_gradient() -> TestResult {
     let mut rng = ChaCha8Rng::seed_from_u64(15);
-    for (b, c, h, w) in [
-        (2, 3, 6, 8),
-        (1, 2, 5, 7),
-        (1, 1, 1, 1),
-        (1, 1, 2, 3),
-        (1, 1, 9, 4),
-    ] {
-        let x = Var::from_tensor(&random(&mut rng, &[b, c, h, w])?)?;
-        let y = max_pool3x3_s2(x.as_tensor())?;
-        let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
-        assert_eq!(y.dims(), &[b, c, ho, wo]);
-        let data = x.as_tensor().flatten_all()?.to_vec1::<f64>()?;
-        let (values, argmax) = max_pool_reference(&data, b * c, h, w);
-        assert_close(&y, &values, 0.0)?;
+    for (name, pool) in MAX_POOLS {
+        for (b, c, h, w) in [
+            (2, 3, 6, 8),
+            (1, 2, 5, 7),
+            (1, 1, 1, 1),
+            (1, 1, 2, 3),
+            (1, 1, 9, 4),
+        ] {
+            let x = Var::from_tensor(&random(&mut rng, &[b, c, h, w])?)?;
+            let y = pool(x.as_tensor())?;
+            let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+            assert_eq!(y.dims(), &[b, c, ho, wo], "{name}");
+            let data = x.as_tensor().flatten_all()?.to_vec1::<f64>()?;
+            let (values, argmax) = max_pool_reference(&data, b * c, h, w);
+            assert_close(&y, &values, 0.0)?;
 
-        let weights = random(&mut rng, &[b, c, ho, wo])?;
-        let grads = (&y * &weights)?.sum_all()?.backward()?;
-        let g = grads.get(x.as_tensor()).ok_or("no gradient")?;
-        let mut expected = vec![0.0; data.len()];
-        for (k, wk) in argmax.iter().zip(weights.flatten_all()?.to_vec1::<f64>()?) {
-            expected[*k] += wk;
+            let weights = random(&mut rng, &[b, c, ho, wo])?;
+            let grads = (&y * &weights)?.sum_all()?.backward()?;
+            let g = grads.get(x.as_tensor()).ok_or("no gradient")?;
+            let mut expected = vec![0.0; data.len()];
+            for (k, wk) in argmax.iter().zip(weights.flatten_all()?.to_vec1::<f64>()?) {
+                expected[*k] += wk;
+            }
+            assert_close(g, &expected, 1e-12)?;
         }
-        assert_close(g, &expected, 1e-12)?;
     }
     Ok(())
 }
@@ -264,14 +274,94 @@ fn max_pool_matches_direct_loop_in_value_and_gradient() -> TestResult {
 fn max_pool_gradient_finite_differences() -> TestResult {
     let mut rng = ChaCha8Rng::seed_from_u64(16);
     let x = random(&mut rng, &[1, 2, 5, 6])?;
-    check_gradient(|t| max_pool3x3_s2(&t[0]), &[x], 1e-7, 1e-6)?.ensure()?;
+    for (_, pool) in MAX_POOLS {
+        check_gradient(|t| pool(&t[0]), &[x.clone()], 1e-7, 1e-6)?.ensure()?;
+    }
     Ok(())
 }
 
 #[test]
-fn max_pool_of_negative_input_never_picks_padding() -> TestResult {
-    let x = (Tensor::ones((1, 1, 4, 4), candle_core::DType::F32, &Device::Cpu)? * -5.0)?;
-    let y = max_pool3x3_s2(&x)?;
-    assert_eq!(y.flatten_all()?.to_vec1::<f32>()?, vec![-5.0; 4]);
+fn max_pool_f32_and_negative_input_never_pick_padding() -> TestResult {
+    let x = (Tensor::ones((1, 1, 4, 5), DType::F32, &Device::Cpu)? * -5.0)?;
+    for (name, pool) in MAX_POOLS {
+        let y = pool(&x)?;
+        assert_eq!(y.flatten_all()?.to_vec1::<f32>()?, vec![-5.0; 6], "{name}");
+    }
+    Ok(())
+}
+
+/// On ties the custom op gives the whole gradient to the first maximum (PyTorch's rule).
+#[test]
+fn max_pool_tie_gradient_goes_to_first_maximum() -> TestResult {
+    let x = Var::from_tensor(&Tensor::zeros((1, 1, 2, 2), DType::F64, &Device::Cpu)?)?;
+    let grads = max_pool3x3_s2(x.as_tensor())?.sum_all()?.backward()?;
+    let g = grads.get(x.as_tensor()).ok_or("no gradient")?;
+    assert_close(g, &[1.0, 0.0, 0.0, 0.0], 0.0)
+}
+
+#[test]
+fn max_pool_propagates_nan() -> TestResult {
+    let x = Tensor::from_vec(vec![1.0f32, f32::NAN, 3.0, 4.0], (1, 1, 2, 2), &Device::Cpu)?;
+    let y = max_pool3x3_s2(&x)?.flatten_all()?.to_vec1::<f32>()?;
+    assert!(y[0].is_nan());
+    Ok(())
+}
+
+// ---------------------------------------------------------------- SSIM's reflect-padded mean
+
+/// `[[1, 2], [3, 4]]` reflected by 1 is `[[4 3 4 3], [2 1 2 1], [4 3 4 3], [2 1 2 1]]`, whose 3×3
+/// window means are 27/9, 24/9, 21/9 and 18/9.
+#[test]
+fn reflect_mean_hand_example() -> TestResult {
+    let x = Tensor::from_vec(vec![1.0, 2.0, 3.0, 4.0], (1, 1, 2, 2), &Device::Cpu)?;
+    let expected = [3.0, 8.0 / 3.0, 7.0 / 3.0, 2.0];
+    assert_close(&reflect_mean3x3(&x)?, &expected, 1e-12)?;
+    assert_close(&box_filter3x3(&reflect_pad2d(&x, 1)?)?, &expected, 1e-12)
+}
+
+#[test]
+fn reflect_mean_agrees_with_pad_then_box_filter() -> TestResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    for dims in [
+        vec![2, 3, 5, 7],
+        vec![1, 1, 2, 2],
+        vec![3, 4, 3],
+        vec![1, 2, 2, 9, 2],
+    ] {
+        for dtype in [DType::F64, DType::F32] {
+            let x = Var::from_tensor(&random(&mut rng, &dims)?.to_dtype(dtype)?)?;
+            let weights = random(&mut rng, &dims)?.to_dtype(dtype)?;
+            let fused = reflect_mean3x3(x.as_tensor())?;
+            let composite = box_filter3x3(&reflect_pad2d(x.as_tensor(), 1)?)?;
+            let tol = if dtype == DType::F64 { 1e-14 } else { 1e-6 };
+            let dv = (&fused - &composite)?
+                .abs()?
+                .max_all()?
+                .to_dtype(DType::F64)?;
+            assert!(dv.to_scalar::<f64>()? < tol, "{dims:?} {dtype:?} value");
+            let ga = (&fused * &weights)?.sum_all()?.backward()?;
+            let gb = (&composite * &weights)?.sum_all()?.backward()?;
+            let ga = ga.get(x.as_tensor()).ok_or("no gradient")?;
+            let gb = gb.get(x.as_tensor()).ok_or("no gradient")?;
+            let dg = (ga - gb)?.abs()?.max_all()?.to_dtype(DType::F64)?;
+            assert!(dg.to_scalar::<f64>()? < tol, "{dims:?} {dtype:?} gradient");
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn reflect_mean_gradient_and_constants() -> TestResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(18);
+    let x = random(&mut rng, &[2, 2, 4, 5])?;
+    check_gradient(|t| reflect_mean3x3(&t[0]), &[x], 1e-6, 1e-8)?.ensure()?;
+    let ones = Tensor::ones((1, 3, 6, 4), DType::F32, &Device::Cpu)?;
+    let dev = (reflect_mean3x3(&ones)? - 1.0)?
+        .abs()?
+        .max_all()?
+        .to_scalar::<f32>()?;
+    assert!(dev < 1e-6, "{dev}");
+    let one_row = Tensor::ones((1, 1, 1, 4), DType::F32, &Device::Cpu)?;
+    assert!(reflect_mean3x3(&one_row).is_err());
     Ok(())
 }

@@ -7,10 +7,11 @@
 //! the same function from candle ops. Conventions at the borders are documented in
 //! `grid_sample_cpu`.
 
+use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
 use super::grid_sample_composite::sample_bilinear_composite;
-use super::grid_sample_cpu::{self, Dims, Real};
+use super::grid_sample_cpu::{self, Dims};
 use super::OpsError;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Storage, Tensor};
+use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor};
 
 const OP: &str = "sample_bilinear";
 
@@ -22,8 +23,7 @@ const OP: &str = "sample_bilinear";
 /// tensors and to [`sample_bilinear_composite`] otherwise.
 pub fn sample_bilinear(img: &Tensor, pix: &Tensor) -> Result<Tensor> {
     check_inputs(img, pix)?;
-    let custom = img.device().is_cpu() && matches!(img.dtype(), DType::F32 | DType::F64);
-    if custom {
+    if has_cpu_kernel(img) {
         sample_bilinear_custom(img, pix)
     } else {
         sample_bilinear_composite(img, pix)
@@ -98,25 +98,6 @@ fn dims_of(img: &Layout, pix: &Layout) -> Dims {
     Dims { b, c, h, w, ho, wo }
 }
 
-fn contiguous<'a, T>(data: &'a [T], layout: &Layout) -> Result<&'a [T]> {
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&data[start..end]),
-        None => Err(OpsError::Mismatch {
-            op: OP,
-            detail: "internal: custom op got a non-contiguous tensor".into(),
-        })?,
-    }
-}
-
-fn unsupported(dtype: DType) -> candle_core::Error {
-    OpsError::DType {
-        op: OP,
-        dtype,
-        supported: "the CPU kernel takes f32 or f64; sample_bilinear uses the composite for others",
-    }
-    .into()
-}
-
 impl CustomOp2 for BilinearBorderSample {
     fn name(&self) -> &'static str {
         "sample-bilinear-border"
@@ -133,12 +114,17 @@ impl CustomOp2 for BilinearBorderSample {
         let shape = Shape::from((d.b, d.c, d.ho, d.wo));
         let out = match (s1, s2) {
             (CpuStorage::F32(img), CpuStorage::F32(pix)) => CpuStorage::F32(
-                grid_sample_cpu::forward(contiguous(img, l1)?, contiguous(pix, l2)?, d),
+                grid_sample_cpu::forward(contiguous(OP, img, l1)?, contiguous(OP, pix, l2)?, d),
             ),
             (CpuStorage::F64(img), CpuStorage::F64(pix)) => CpuStorage::F64(
-                grid_sample_cpu::forward(contiguous(img, l1)?, contiguous(pix, l2)?, d),
+                grid_sample_cpu::forward(contiguous(OP, img, l1)?, contiguous(OP, pix, l2)?, d),
             ),
-            _ => return Err(unsupported(candle_core::backend::BackendStorage::dtype(s1))),
+            _ => {
+                return Err(unsupported(
+                    OP,
+                    candle_core::backend::BackendStorage::dtype(s1),
+                ))
+            }
         };
         Ok((out, shape))
     }
@@ -158,26 +144,12 @@ impl CustomOp2 for BilinearBorderSample {
         match img.dtype() {
             DType::F32 => backward::<f32>(img, pix, &grad, need_img, need_pix),
             DType::F64 => backward::<f64>(img, pix, &grad, need_img, need_pix),
-            dtype => Err(unsupported(dtype)),
+            dtype => Err(unsupported(OP, dtype)),
         }
     }
 }
 
-/// The data of a contiguous CPU tensor as `&[T]`.
-fn cpu_slice<'a, T: candle_core::WithDType>(
-    storage: &'a Storage,
-    layout: &Layout,
-) -> Result<&'a [T]> {
-    match storage {
-        Storage::Cpu(cpu) => contiguous(cpu.as_slice::<T>()?, layout),
-        _ => Err(OpsError::Mismatch {
-            op: OP,
-            detail: "internal: custom op backward on a non-CPU tensor".into(),
-        })?,
-    }
-}
-
-fn backward<T: Real + candle_core::WithDType>(
+fn backward<T: Real>(
     img: &Tensor,
     pix: &Tensor,
     grad: &Tensor,
@@ -187,8 +159,8 @@ fn backward<T: Real + candle_core::WithDType>(
     let d = dims_of(img.layout(), pix.layout());
     let (pix_storage, pix_layout) = pix.storage_and_layout();
     let (grad_storage, grad_layout) = grad.storage_and_layout();
-    let p = cpu_slice::<T>(&pix_storage, pix_layout)?;
-    let g = cpu_slice::<T>(&grad_storage, grad_layout)?;
+    let p = cpu_slice::<T>(OP, &pix_storage, pix_layout)?;
+    let g = cpu_slice::<T>(OP, &grad_storage, grad_layout)?;
     let grad_img = if need_img {
         let v = grid_sample_cpu::grad_image(p, g, d);
         Some(Tensor::from_vec(v, img.shape(), img.device())?)
@@ -197,7 +169,7 @@ fn backward<T: Real + candle_core::WithDType>(
     };
     let grad_pix = if need_pix {
         let (img_storage, img_layout) = img.storage_and_layout();
-        let i = cpu_slice::<T>(&img_storage, img_layout)?;
+        let i = cpu_slice::<T>(OP, &img_storage, img_layout)?;
         let v = grid_sample_cpu::grad_coords(i, p, g, d);
         Some(Tensor::from_vec(v, pix.shape(), pix.device())?)
     } else {

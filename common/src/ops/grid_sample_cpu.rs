@@ -10,52 +10,11 @@
 //! bilinear interpolation has a kink) the derivative is the right-hand one. A NaN coordinate gives
 //! a NaN sample.
 
+use super::cpu_kernel::Real;
 use rayon::prelude::*;
-use std::ops::{Add, AddAssign, Mul, Sub};
 
 /// Output rows per parallel task.
 const ROWS_PER_TASK: usize = 16;
-
-/// The float types the kernels run on (f32, f64).
-pub(crate) trait Real:
-    Copy
-    + Send
-    + Sync
-    + PartialOrd
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + AddAssign
-    + 'static
-{
-    const ZERO: Self;
-    const ONE: Self;
-    fn from_usize(n: usize) -> Self;
-    /// `floor(self)` as an index; NaN gives 0 (Rust's saturating float-to-int cast).
-    fn floor_index(self) -> isize;
-}
-
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    fn from_usize(n: usize) -> Self {
-        n as f32
-    }
-    fn floor_index(self) -> isize {
-        self.floor() as isize
-    }
-}
-
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    fn from_usize(n: usize) -> Self {
-        n as f64
-    }
-    fn floor_index(self) -> isize {
-        self.floor() as isize
-    }
-}
 
 /// Sizes of one sampling problem: image `[b, c, h, w]`, coordinates `[b, ho, wo, 2]`.
 #[derive(Clone, Copy, Debug)]
@@ -90,7 +49,9 @@ fn axis<T: Real>(x: T, n: usize) -> (usize, usize, T, bool) {
     } else {
         x
     };
-    let i0 = xc.floor_index().clamp(0, n.saturating_sub(2) as isize) as usize;
+    let i0 = xc
+        .floor_index_nonneg()
+        .clamp(0, n.saturating_sub(2) as isize) as usize;
     let step = usize::from(n > 1);
     (i0, step, xc - T::from_usize(i0), inside)
 }
@@ -168,27 +129,51 @@ impl<T: Real> Tap<T> {
     }
 }
 
-/// Forward: `img` `[b,c,h,w]`, `pix` `[b,ho,wo,2]` (both contiguous) to `[b,c,ho,wo]`.
+/// Splits a `[b, c, ho·wo]` buffer into parallel tasks of `ROWS_PER_TASK` output rows of one
+/// batch element, each holding that row range of all `c` channel planes (disjoint borrows).
+/// Returns `(batch, first output pixel, per-channel slices)`.
+fn row_tasks<T>(buf: &mut [T], d: Dims) -> Vec<(usize, usize, Vec<&mut [T]>)> {
+    let hw_out = d.hw_out();
+    let chunk = ROWS_PER_TASK * d.wo;
+    let mut tasks = Vec::with_capacity(d.b * hw_out.div_ceil(chunk));
+    for (b, buf_b) in buf.chunks_mut(d.c * hw_out).enumerate() {
+        let mut channels: Vec<_> = buf_b
+            .chunks_mut(hw_out)
+            .map(|p| p.chunks_mut(chunk))
+            .collect();
+        for k0 in (0..hw_out).step_by(chunk) {
+            let slices = channels
+                .iter_mut()
+                .map(|rows| rows.next().expect("every plane has the same row chunks"))
+                .collect();
+            tasks.push((b, k0, slices));
+        }
+    }
+    tasks
+}
+
+/// Forward: `img` `[b,c,h,w]`, `pix` `[b,ho,wo,2]` (both contiguous) to `[b,c,ho,wo]`. Each tap
+/// is computed once per output pixel and applied to all channels.
 pub(crate) fn forward<T: Real>(img: &[T], pix: &[T], d: Dims) -> Vec<T> {
     let (hw_in, hw_out) = (d.hw_in(), d.hw_out());
     let mut out = vec![T::ZERO; d.b * d.c * hw_out];
-    if hw_out == 0 {
+    if hw_out == 0 || d.c == 0 {
         return out;
     }
-    out.par_chunks_mut(hw_out)
-        .enumerate()
-        .for_each(|(plane, out_plane)| {
-            let b = plane / d.c;
-            let src = &img[plane * hw_in..(plane + 1) * hw_in];
-            let coords = &pix[b * hw_out * 2..(b + 1) * hw_out * 2];
-            out_plane
-                .par_chunks_mut(ROWS_PER_TASK * d.wo)
-                .zip(coords.par_chunks(ROWS_PER_TASK * d.wo * 2))
-                .for_each(|(out_rows, coord_rows)| {
-                    for (o, uv) in out_rows.iter_mut().zip(coord_rows.chunks_exact(2)) {
-                        *o = Tap::new(uv[0], uv[1], d).interp(src);
-                    }
-                });
+    row_tasks(&mut out, d)
+        .into_par_iter()
+        .for_each(|(b, k0, mut outs)| {
+            let planes: Vec<&[T]> = img[b * d.c * hw_in..(b + 1) * d.c * hw_in]
+                .chunks_exact(hw_in)
+                .collect();
+            let n = outs[0].len();
+            let coords = &pix[(b * hw_out + k0) * 2..(b * hw_out + k0 + n) * 2];
+            for (j, uv) in coords.chunks_exact(2).enumerate() {
+                let tap = Tap::new(uv[0], uv[1], d);
+                for (o, plane) in outs.iter_mut().zip(&planes) {
+                    o[j] = tap.interp(plane);
+                }
+            }
         });
     out
 }

@@ -1,25 +1,46 @@
 //! torchvision ResNet's stem max-pool: `nn.MaxPool2d(kernel_size=3, stride=2, padding=1)`,
 //! padding with −∞. candle's `max_pool2d` has no backward here (and a wrong one where
-//! kernel == stride), so the pool is the maximum over strided views, whose gradient candle knows.
+//! kernel == stride). On the CPU (f32/f64) it is a custom op with a hand-written backward
+//! (`max_pool_cpu`); elsewhere, and as the test oracle, the maximum over strided views, whose
+//! gradient candle knows.
 
+use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
+use super::max_pool_cpu::{self, PoolDims};
 use super::OpsError;
-use candle_core::{Result, Tensor};
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+
+const OP: &str = "max_pool3x3_s2";
 
 /// 3×3 / stride 2 / padding 1 max-pool of `x` `[B, C, H, W]`, giving
-/// `[B, C, ⌊(H−1)/2⌋+1, ⌊(W−1)/2⌋+1]`. Separable: the maximum over the 3 strided row views, then
-/// over 3 strided column views of that (the same value as over the 9 views of the window). The
-/// gradient goes to the window's maximum; where several elements tie, `maximum` shares it among
-/// them (the total is kept), where PyTorch gives it all to the first.
+/// `[B, C, ⌊(H−1)/2⌋+1, ⌊(W−1)/2⌋+1]`, differentiable. The gradient goes to each window's
+/// maximum. Ties: the CPU kernel gives it all to the first maximum in row-major order (as
+/// PyTorch); the composite fallback shares it among the tied elements.
 pub fn max_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
-    let (b, c, h, w) = match x.dims() {
-        &[b, c, h, w] if h > 0 && w > 0 => (b, c, h, w),
+    check_input(x)?;
+    if has_cpu_kernel(x) {
+        x.contiguous()?.apply_op1(MaxPool3x3S2)
+    } else {
+        max_pool3x3_s2_composite(x)
+    }
+}
+
+fn check_input(x: &Tensor) -> Result<(usize, usize, usize, usize)> {
+    match x.dims() {
+        &[b, c, h, w] if h > 0 && w > 0 => Ok((b, c, h, w)),
         got => Err(OpsError::Shape {
-            op: "max_pool3x3_s2",
+            op: OP,
             what: "input",
             got: got.to_vec(),
             expected: "[B, C, H, W] with H, W > 0".into(),
         })?,
-    };
+    }
+}
+
+/// The max-pool from candle ops: the maximum over the 3 strided row views of the −∞-padded
+/// input, then over 3 strided column views of that (the same value as over the window's 9
+/// views). Where elements tie, `maximum` shares the gradient among them (the total is kept).
+pub fn max_pool3x3_s2_composite(x: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = check_input(x)?;
     let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
     // Pad to (2·ho + 2) × (2·wo + 2): one −∞ row/column before, the rest after.
     let x = pad_neg_inf(x, 2, 1, 2 * ho + 1 - h)?;
@@ -51,4 +72,56 @@ fn pad_neg_inf(x: &Tensor, dim: usize, before: usize, after: usize) -> Result<Te
         parts.push(fill(after)?);
     }
     Tensor::cat(&parts, dim)
+}
+
+/// The candle custom op; its input is contiguous (ensured by `max_pool3x3_s2`).
+struct MaxPool3x3S2;
+
+fn dims_of(layout: &Layout) -> PoolDims {
+    let (b, c, h, w) = layout.shape().dims4().expect("checked by max_pool3x3_s2");
+    PoolDims::new(b * c, h, w)
+}
+
+impl CustomOp1 for MaxPool3x3S2 {
+    fn name(&self) -> &'static str {
+        "max-pool-3x3-s2-p1"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let d = dims_of(layout);
+        let (b, c, _, _) = layout.shape().dims4()?;
+        let out = match storage {
+            CpuStorage::F32(x) => {
+                CpuStorage::F32(max_pool_cpu::forward(contiguous(OP, x, layout)?, d))
+            }
+            CpuStorage::F64(x) => {
+                CpuStorage::F64(max_pool_cpu::forward(contiguous(OP, x, layout)?, d))
+            }
+            other => {
+                return Err(unsupported(
+                    OP,
+                    candle_core::backend::BackendStorage::dtype(other),
+                ))
+            }
+        };
+        Ok((out, Shape::from((b, c, d.ho, d.wo))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let grad = grad.contiguous()?;
+        match arg.dtype() {
+            DType::F32 => backward::<f32>(arg, &grad).map(Some),
+            DType::F64 => backward::<f64>(arg, &grad).map(Some),
+            dtype => Err(unsupported(OP, dtype)),
+        }
+    }
+}
+
+fn backward<T: Real>(x: &Tensor, grad: &Tensor) -> Result<Tensor> {
+    let d = dims_of(x.layout());
+    let (x_storage, x_layout) = x.storage_and_layout();
+    let (g_storage, g_layout) = grad.storage_and_layout();
+    let xs = cpu_slice::<T>(OP, &x_storage, x_layout)?;
+    let gs = cpu_slice::<T>(OP, &g_storage, g_layout)?;
+    Tensor::from_vec(max_pool_cpu::backward(xs, gs, d), x.shape(), x.device())
 }

@@ -8,17 +8,25 @@
 //!   and [`sample_bilinear_composite`], the same function built from candle ops (test oracle and
 //!   fallback on non-CPU devices).
 //! * [`reflect_pad2d`]: PyTorch `ReflectionPad2d`.
-//! * [`box_filter3x3`]: the 3×3 stride-1 mean without padding (`AvgPool2d(3, 1)`, as SSIM uses it).
+//! * [`box_filter3x3`]: the 3×3 stride-1 mean without padding (`AvgPool2d(3, 1)`), and
+//!   [`reflect_mean3x3`], SSIM's local mean (reflection pad by 1, then the 3×3 mean) fused into a
+//!   custom op on the CPU.
 //! * [`resize_bilinear`]: bilinear resize with `align_corners = false` (PyTorch
 //!   `F.interpolate(mode="bilinear")`), and [`upsample_nearest2x`].
-//! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool.
+//! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
+//!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
+//!   fallback.
 
 mod box_filter;
+mod cpu_kernel;
 mod error;
 mod grid_sample;
 mod grid_sample_composite;
 mod grid_sample_cpu;
 mod max_pool;
+mod max_pool_cpu;
+mod reflect_mean;
+mod reflect_mean_cpu;
 mod reflect_pad;
 mod resize;
 
@@ -26,6 +34,7 @@ pub use box_filter::box_filter3x3;
 pub use error::OpsError;
 pub use grid_sample::{sample_bilinear, sample_bilinear_custom};
 pub use grid_sample_composite::sample_bilinear_composite;
-pub use max_pool::max_pool3x3_s2;
+pub use max_pool::{max_pool3x3_s2, max_pool3x3_s2_composite};
+pub use reflect_mean::reflect_mean3x3;
 pub use reflect_pad::reflect_pad2d;
 pub use resize::{interpolation_matrix, resize_bilinear, upsample_nearest2x};

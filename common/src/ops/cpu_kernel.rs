@@ -1,0 +1,94 @@
+//! What the hand-written CPU kernels of the custom ops share: the float types they run on and
+//! access to a contiguous CPU tensor's data.
+
+use super::OpsError;
+use candle_core::{DType, Layout, Result, Storage, Tensor, WithDType};
+use std::ops::{Add, AddAssign, Mul, Sub};
+
+/// The float types the kernels run on (f32, f64); `WithDType::from_f64` converts constants.
+pub(crate) trait Real:
+    WithDType
+    + Copy
+    + Send
+    + Sync
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + AddAssign
+    + 'static
+{
+    const ZERO: Self;
+    const ONE: Self;
+    fn from_usize(n: usize) -> Self;
+    /// `floor(self)` as an index for `self >= 0` (a truncating cast, which unlike `floor` needs
+    /// no libm call); NaN gives 0 (Rust's saturating float-to-int cast).
+    fn floor_index_nonneg(self) -> isize;
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    fn from_usize(n: usize) -> Self {
+        n as f32
+    }
+    fn floor_index_nonneg(self) -> isize {
+        self as isize
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    fn from_usize(n: usize) -> Self {
+        n as f64
+    }
+    fn floor_index_nonneg(self) -> isize {
+        self as isize
+    }
+}
+
+/// Whether a tensor can go through the CPU kernels (CPU device, f32 or f64).
+pub(crate) fn has_cpu_kernel(t: &Tensor) -> bool {
+    t.device().is_cpu() && matches!(t.dtype(), DType::F32 | DType::F64)
+}
+
+/// The error for a dtype the kernels do not take.
+pub(crate) fn unsupported(op: &'static str, dtype: DType) -> candle_core::Error {
+    OpsError::DType {
+        op,
+        dtype,
+        supported: "the CPU kernel takes f32 or f64 (the public op falls back to candle ops)",
+    }
+    .into()
+}
+
+/// The part of `data` a contiguous layout covers.
+pub(crate) fn contiguous<'a, T>(
+    op: &'static str,
+    data: &'a [T],
+    layout: &Layout,
+) -> Result<&'a [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&data[start..end]),
+        None => Err(OpsError::Mismatch {
+            op,
+            detail: "internal: custom op got a non-contiguous tensor".into(),
+        })?,
+    }
+}
+
+/// The data of a contiguous CPU tensor's storage as `&[T]`.
+pub(crate) fn cpu_slice<'a, T: WithDType>(
+    op: &'static str,
+    storage: &'a Storage,
+    layout: &Layout,
+) -> Result<&'a [T]> {
+    match storage {
+        Storage::Cpu(cpu) => contiguous(op, cpu.as_slice::<T>()?, layout),
+        _ => Err(OpsError::Mismatch {
+            op,
+            detail: "internal: custom op kernel called on a non-CPU tensor".into(),
+        })?,
+    }
+}
