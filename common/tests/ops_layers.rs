@@ -181,7 +181,13 @@ fn resize_to_same_size_is_identity_and_constant_is_kept() -> TestResult {
 fn resize_gradient_up_and_down() -> TestResult {
     let mut rng = ChaCha8Rng::seed_from_u64(13);
     let x = random(&mut rng, &[2, 2, 3, 5])?;
-    check_gradient(|t| resize_bilinear(&t[0], 7, 4), &[x.clone()], 1e-6, 1e-8)?.ensure()?;
+    check_gradient(
+        |t| resize_bilinear(&t[0], 7, 4),
+        std::slice::from_ref(&x),
+        1e-6,
+        1e-8,
+    )?
+    .ensure()?;
     check_gradient(|t| resize_bilinear(&t[0], 2, 11), &[x], 1e-6, 1e-8)?.ensure()?;
     Ok(())
 }
@@ -275,7 +281,7 @@ fn max_pool_gradient_finite_differences() -> TestResult {
     let mut rng = ChaCha8Rng::seed_from_u64(16);
     let x = random(&mut rng, &[1, 2, 5, 6])?;
     for (_, pool) in MAX_POOLS {
-        check_gradient(|t| pool(&t[0]), &[x.clone()], 1e-7, 1e-6)?.ensure()?;
+        check_gradient(|t| pool(&t[0]), std::slice::from_ref(&x), 1e-7, 1e-6)?.ensure()?;
     }
     Ok(())
 }
