@@ -53,6 +53,9 @@ fn run_branch(
             .collect();
         let r = trainer.step(step, samples, Some(&mut peer)).expect("step");
         assert!(!r.non_finite, "step {step}: {:?}", r.losses);
+        if step % 20 == 0 {
+            eprintln!("{branch} step {step}: total {:.4} ({:.0} ms)", r.losses["total"], r.step_ms);
+        }
         out.push(r.losses);
     }
     out

@@ -3,21 +3,19 @@
 
 use candle_core::{Result, Tensor};
 
-use crate::ops::box_filter3x3;
-use crate::ops::reflect_pad2d;
+use crate::ops::reflect_mean3x3;
 
 const C1: f64 = 0.01 * 0.01;
 const C2: f64 = 0.03 * 0.03;
 
 /// (1 − SSIM(x, y))/2 per pixel, clamped to [0, 1]; x, y: [B, C, H, W] in [0, 1].
 pub fn ssim_term(x: &Tensor, y: &Tensor) -> Result<Tensor> {
-    let x = reflect_pad2d(x, 1)?;
-    let y = reflect_pad2d(y, 1)?;
-    let mu_x = box_filter3x3(&x)?;
-    let mu_y = box_filter3x3(&y)?;
-    let sigma_x = (box_filter3x3(&x.sqr()?)? - mu_x.sqr()?)?;
-    let sigma_y = (box_filter3x3(&y.sqr()?)? - mu_y.sqr()?)?;
-    let sigma_xy = (box_filter3x3(&(&x * &y)?)? - (&mu_x * &mu_y)?)?;
+    // reflect_mean3x3 = ReflectionPad2d(1) followed by AvgPool2d(3, 1), fused.
+    let mu_x = reflect_mean3x3(x)?;
+    let mu_y = reflect_mean3x3(y)?;
+    let sigma_x = (reflect_mean3x3(&x.sqr()?)? - mu_x.sqr()?)?;
+    let sigma_y = (reflect_mean3x3(&y.sqr()?)? - mu_y.sqr()?)?;
+    let sigma_xy = (reflect_mean3x3(&(x * y)?)? - (&mu_x * &mu_y)?)?;
     let n = ((((&mu_x * &mu_y)? * 2.0)? + C1)? * ((sigma_xy * 2.0)? + C2)?)?;
     let d = (((mu_x.sqr()? + mu_y.sqr()?)? + C1)? * ((sigma_x + sigma_y)? + C2)?)?;
     let s = ((n / d)?.affine(-0.5, 0.5))?;
