@@ -58,18 +58,13 @@ fn velo_to_image_composes_p_rect_r_rect_and_velo2cam() {
     let p = c.velo_to_image(2);
     // A point 20 m ahead of the velodyne, straight: project it both ways.
     let x = [20.0, 0.0, 0.0, 1.0];
-    let mut cam = [0.0; 4];
-    for i in 0..4 {
-        cam[i] = (0..4).map(|j| c.velo_to_cam[i][j] * x[j]).sum::<f64>();
-    }
-    let mut rect = [0.0; 4];
-    for i in 0..3 {
-        rect[i] = (0..3).map(|j| c.r_rect_00[i][j] * cam[j]).sum::<f64>();
-    }
-    rect[3] = 1.0;
-    for i in 0..3 {
-        let direct: f64 = (0..4).map(|j| c.p_rect[2][i][j] * rect[j]).sum();
-        let composed: f64 = (0..4).map(|j| p[i][j] * x[j]).sum();
+    let dot = |row: &[f64], v: &[f64]| row.iter().zip(v).map(|(a, b)| a * b).sum::<f64>();
+    let cam: Vec<f64> = c.velo_to_cam.iter().map(|row| dot(row, &x)).collect();
+    let mut rect: Vec<f64> = c.r_rect_00.iter().map(|row| dot(row, &cam[..3])).collect();
+    rect.push(1.0);
+    for (p_row, rect_row) in p.iter().zip(&c.p_rect[2]) {
+        let direct = dot(rect_row, &rect);
+        let composed = dot(p_row, &x);
         assert!((direct - composed).abs() < 1e-9);
     }
 }

@@ -156,7 +156,7 @@ impl Calibration {
                 });
             }
         }
-        if !(calib.baseline() > 0.0) {
+        if calib.baseline().is_nan() || calib.baseline() <= 0.0 {
             return Err(DataError::Calib {
                 path: cam_path.to_path_buf(),
                 reason: format!(
@@ -193,10 +193,8 @@ impl Calibration {
     /// Monodepth2's `P_velo2im = P_rect_0cam · R_cam2rect · velo2cam` (3×4).
     pub fn velo_to_image(&self, cam: usize) -> [[f64; 4]; 3] {
         let mut r_cam2rect = [[0.0; 4]; 4];
-        for i in 0..3 {
-            for j in 0..3 {
-                r_cam2rect[i][j] = self.r_rect_00[i][j];
-            }
+        for (row, r) in r_cam2rect.iter_mut().zip(&self.r_rect_00) {
+            row[..3].copy_from_slice(r);
         }
         r_cam2rect[3][3] = 1.0;
         let rect_velo = mat4_mul(&r_cam2rect, &self.velo_to_cam);

@@ -157,7 +157,7 @@ impl DepthMap {
 
 /// A depth in metres as a KITTI uint16 PNG value (`round(d·256)`, 0 = invalid or too far).
 pub fn depth_to_png_value(d: f32) -> u16 {
-    if !(d > 0.0) {
+    if d.is_nan() || d <= 0.0 {
         return 0;
     }
     let v = (f64::from(d) * 256.0).round();

@@ -29,7 +29,7 @@ pub type VeloPoint = [f32; 4];
 
 /// Decodes `.bin` bytes; `path` names the file in errors.
 pub fn parse_bin(bytes: &[u8], path: &Path) -> Result<Vec<VeloPoint>, DataError> {
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(DataError::Corrupt {
             path: path.to_path_buf(),
             reason: format!(
@@ -92,7 +92,7 @@ pub fn project_to_depth(
     // (column, row, depth) of the points that land in the image, in file order.
     let mut hits: Vec<(usize, usize, f64)> = Vec::new();
     for pt in points {
-        if !(pt[0] >= 0.0) {
+        if pt[0].is_nan() || pt[0] < 0.0 {
             continue;
         }
         let x = [pt[0] as f64, pt[1] as f64, pt[2] as f64, 1.0];

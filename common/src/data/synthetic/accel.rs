@@ -72,7 +72,7 @@ impl ZGrid {
         } else if ray.o.y < self.y_top && ray.d.y <= 0.0 {
             return None;
         }
-        if !(t_max > t_min) {
+        if t_max.is_nan() || t_max <= t_min {
             return None;
         }
         let n = self.cells.len() as i64;

@@ -31,12 +31,11 @@ pub fn drive_of_folder(folder: &str) -> Option<usize> {
 }
 
 fn line(seed: u64, drive: usize, frame: usize, split: Split) -> SplitLine {
-    let side = if split == Split::Test {
-        Side::Left
-    } else if derive_seed(&[tags::SPLIT, seed, drive as u64, frame as u64]) & 1 == 0 {
-        Side::Left
-    } else {
+    let coin = derive_seed(&[tags::SPLIT, seed, drive as u64, frame as u64]) & 1;
+    let side = if split != Split::Test && coin == 1 {
         Side::Right
+    } else {
+        Side::Left
     };
     SplitLine {
         folder: drive_folder(drive),
