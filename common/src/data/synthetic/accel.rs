@@ -3,7 +3,8 @@
 //! Street scenes are long and narrow: almost everything is localised in Z. Each primitive is
 //! listed in the Z cells its bounding box overlaps; a ray visits the cells its Z range crosses,
 //! nearest first, and stops once its best hit lies before the current cell's far boundary.
-//! Rays climbing above the tallest primitive stop there.
+//! Rays climbing above the tallest primitive stop there. Within a cell, a primitive is only
+//! tested if its bounding box overlaps the X and Y range the ray sweeps inside that cell.
 
 use super::shapes::{Aabb, Ray, Shape};
 
@@ -13,6 +14,7 @@ pub struct ZGrid {
     z0: f64,
     cell: f64,
     cells: Vec<Vec<u32>>,
+    bounds: Vec<Aabb>,
     /// The highest point (most negative Y) of any primitive.
     y_top: f64,
 }
@@ -41,6 +43,7 @@ impl ZGrid {
             z0,
             cell,
             cells,
+            bounds: bounds.to_vec(),
             y_top,
         }
     }
@@ -92,25 +95,35 @@ impl ZGrid {
         }
         let mut best: Option<(f64, super::shapes::V3, usize)> = None;
         let mut best_t = t_max;
+        let mut t_enter = t_min;
         let mut c = first;
         loop {
+            // Where the ray leaves this cell (along Z).
+            let boundary = self.z0 + (c + if step > 0 { 1 } else { 0 }) as f64 * self.cell;
+            let t_exit = if ray.d.z.abs() > 1e-12 {
+                (boundary - ray.o.z) / ray.d.z
+            } else {
+                f64::INFINITY
+            };
+            let t_end = t_exit.min(best_t);
+            let (xa, xb) = (ray.o.x + t_enter * ray.d.x, ray.o.x + t_end * ray.d.x);
+            let (ya, yb) = (ray.o.y + t_enter * ray.d.y, ray.o.y + t_end * ray.d.y);
+            let (x_lo, x_hi) = (xa.min(xb), xa.max(xb));
+            let (y_lo, y_hi) = (ya.min(yb), ya.max(yb));
             for &i in &self.cells[c as usize] {
+                let b = &self.bounds[i as usize];
+                if b.max.x < x_lo || b.min.x > x_hi || b.max.y < y_lo || b.min.y > y_hi {
+                    continue;
+                }
                 if let Some((t, normal)) = shapes[i as usize].hit(ray, t_min, best_t) {
                     best_t = t;
                     best = Some((t, normal, i as usize));
                 }
             }
-            if c == last {
+            if c == last || (best.is_some() && best_t <= t_exit) {
                 break;
             }
-            // Stop if the best hit lies before this cell's far boundary.
-            let boundary = self.z0 + (c + if step > 0 { 1 } else { 0 }) as f64 * self.cell;
-            if ray.d.z.abs() > 1e-12 {
-                let t_exit = (boundary - ray.o.z) / ray.d.z;
-                if best.is_some() && best_t <= t_exit {
-                    break;
-                }
-            }
+            t_enter = t_exit.max(t_min);
             c += step;
         }
         best

@@ -24,6 +24,8 @@ pub struct ViewRender {
 
 const AMBIENT: f64 = 0.58;
 const SUN: f64 = 0.55;
+/// Distance (m) at which the fog starts.
+const FOG_START: f64 = 60.0;
 
 fn smoothstep(a: f64, b: f64, x: f64) -> f64 {
     let t = ((x - a) / (b - a)).clamp(0.0, 1.0);
@@ -52,7 +54,6 @@ pub fn render_view(
             let dir = d * (1.0 / len);
             let ray = Ray::new(origin, d);
             let hit = scene.trace(&ray, 1e-4, MAX_DISTANCE / len);
-            let sky_c = sky(dir, seed);
             let (colour, z, id) = match hit {
                 Some(hit) => {
                     let p = ray.at(hit.t);
@@ -70,14 +71,15 @@ pub fn render_view(
                     if matches!(hit.material, Material::Road | Material::Grass) {
                         light *= scene.ground_light(p);
                     }
-                    let fog = smoothstep(60.0, MAX_DISTANCE, dist);
+                    let fog = smoothstep(FOG_START, MAX_DISTANCE, dist);
+                    let haze = if fog > 0.0 { sky(dir, seed) } else { [0.0; 3] };
                     let c = [0, 1, 2].map(|i| {
                         let lit = f64::from(base[i]) * light;
-                        lit + (f64::from(sky_c[i]) - lit) * fog
+                        lit + (f64::from(haze[i]) - lit) * fog
                     });
                     (c, hit.t, hit.instance)
                 }
-                None => (sky_c.map(f64::from), 0.0, 0),
+                None => (sky(dir, seed).map(f64::from), 0.0, 0),
             };
             for c in colour {
                 rgb.push(((c * exposure).clamp(0.0, 1.0) * 255.0).round() as u8);

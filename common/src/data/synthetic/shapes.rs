@@ -101,62 +101,33 @@ impl Aabb {
 
     /// The entry `t` within `(t_min, t_max)` and the outward normal of the face hit.
     pub fn hit(&self, ray: &Ray, t_min: f64, t_max: f64) -> Option<(f64, V3)> {
-        let mut t0 = t_min;
-        let mut t1 = t_max;
-        let mut normal = V3::default();
-        let axes = [
-            (
-                ray.o.x,
-                ray.inv.x,
-                self.min.x,
-                self.max.x,
-                V3::new(1.0, 0.0, 0.0),
-            ),
-            (
-                ray.o.y,
-                ray.inv.y,
-                self.min.y,
-                self.max.y,
-                V3::new(0.0, 1.0, 0.0),
-            ),
-            (
-                ray.o.z,
-                ray.inv.z,
-                self.min.z,
-                self.max.z,
-                V3::new(0.0, 0.0, 1.0),
-            ),
-        ];
-        for (o, inv, lo, hi, axis) in axes {
-            if inv.is_infinite() {
-                // Parallel to this slab: inside it or never.
-                if o < lo || o > hi {
-                    return None;
-                }
-                continue;
+        // Slab test per axis; a zero direction component gives ±∞ bounds (or NaN when the
+        // origin is exactly on a slab plane, which the comparisons below treat as no entry).
+        let slab = |o: f64, inv: f64, lo: f64, hi: f64| {
+            let a = (lo - o) * inv;
+            let b = (hi - o) * inv;
+            if a <= b {
+                (a, b, -1.0)
+            } else {
+                (b, a, 1.0)
             }
-            let (mut ta, mut tb) = ((lo - o) * inv, (hi - o) * inv);
-            let mut n = -axis;
-            if ta > tb {
-                std::mem::swap(&mut ta, &mut tb);
-                n = axis;
-            }
-            if ta > t0 {
-                t0 = ta;
-                normal = n;
-            }
-            if tb < t1 {
-                t1 = tb;
-            }
-            if t0 > t1 {
-                return None;
-            }
+        };
+        let (x0, x1, sx) = slab(ray.o.x, ray.inv.x, self.min.x, self.max.x);
+        let (y0, y1, sy) = slab(ray.o.y, ray.inv.y, self.min.y, self.max.y);
+        let (z0, z1, sz) = slab(ray.o.z, ray.inv.z, self.min.z, self.max.z);
+        let t_exit = x1.min(y1).min(z1).min(t_max);
+        let t_enter = x0.max(y0).max(z0);
+        if t_enter.is_nan() || t_enter > t_exit || t_enter <= t_min || t_enter >= t_max {
+            return None;
         }
-        if t0 > t_min && t0 < t_max {
-            Some((t0, normal))
+        let normal = if t_enter == x0 {
+            V3::new(sx, 0.0, 0.0)
+        } else if t_enter == y0 {
+            V3::new(0.0, sy, 0.0)
         } else {
-            None
-        }
+            V3::new(0.0, 0.0, sz)
+        };
+        Some((t_enter, normal))
     }
 }
 
