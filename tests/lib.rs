@@ -23,8 +23,8 @@ seed = 7
 
 [dataset]
 source = "synthetic"
-width = 64
-height = 32
+width = 96
+height = 64
 drives = 3
 frames_per_drive = 6
 val_limit = 2

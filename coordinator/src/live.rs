@@ -1,5 +1,5 @@
 //! What the coordinator keeps in memory for the dashboard: each job's latest exchanged pair of predictions
-//! and each branch's latest input thumbnail. Nothing here is persisted.
+//! and each branch's latest input thumbnail and own prediction preview. Nothing here is persisted.
 
 use crate::rendezvous::Maps;
 use common::spec::Branch;
@@ -24,10 +24,18 @@ pub struct Thumbnail {
     pub at_ms: i64,
 }
 
+/// A branch's own maps of one sample, sent with its metrics.
+#[derive(Clone, Debug)]
+pub struct Preview {
+    pub maps: Maps,
+    pub at_ms: i64,
+}
+
 #[derive(Default)]
 pub struct LiveView {
     pairs: Mutex<HashMap<String, LatestPair>>,
     thumbnails: Mutex<HashMap<(String, Branch), Thumbnail>>,
+    previews: Mutex<HashMap<(String, Branch), Preview>>,
 }
 
 impl LiveView {
@@ -55,6 +63,21 @@ impl LiveView {
 
     pub fn thumbnail(&self, job_id: &str, branch: Branch) -> Option<Thumbnail> {
         self.thumbnails
+            .lock()
+            .expect("live view lock")
+            .get(&(job_id.to_string(), branch))
+            .cloned()
+    }
+
+    pub fn set_preview(&self, job_id: &str, branch: Branch, preview: Preview) {
+        self.previews
+            .lock()
+            .expect("live view lock")
+            .insert((job_id.to_string(), branch), preview);
+    }
+
+    pub fn preview(&self, job_id: &str, branch: Branch) -> Option<Preview> {
+        self.previews
             .lock()
             .expect("live view lock")
             .get(&(job_id.to_string(), branch))

@@ -111,8 +111,9 @@ impl WorkerService for WorkerApi {
             non_finite: p.non_finite,
         };
         let thumb = (!r.thumbnail_png.is_empty()).then_some(r.thumbnail_png);
+        let preview = r.preview.map(|p| wire::maps_from_pb(Some(p))).transpose()?;
         self.core
-            .record_metrics(&r.job_id, &r.assignment_id, m, thumb)?;
+            .record_metrics(&r.job_id, &r.assignment_id, m, thumb, preview)?;
         Ok(Response::new(pb::ReportAck {}))
     }
 

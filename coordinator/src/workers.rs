@@ -3,11 +3,12 @@
 
 use crate::error::CoordError;
 use crate::events::Event;
-use crate::live::Thumbnail;
+use crate::live::{Preview, Thumbnail};
 use crate::records::{
     now_ms, BranchProgress, EvalRecord, EvalSplit, JobState, MetricRecord, WorkerRecord,
 };
 use crate::registry::{Assignment, LiveWorker};
+use crate::rendezvous::Maps;
 use crate::state::Coordinator;
 use common::spec::Branch;
 use std::collections::BTreeMap;
@@ -211,6 +212,7 @@ impl Coordinator {
         assignment_id: &str,
         m: StepMetrics,
         thumbnail_png: Option<bytes::Bytes>,
+        preview: Option<Maps>,
     ) -> Result<(), CoordError> {
         let mut reg = self.registry();
         let a = reg.current(job_id, assignment_id)?.clone();
@@ -234,6 +236,19 @@ impl Coordinator {
                 Thumbnail {
                     step: m.step,
                     png,
+                    at_ms: record.at_ms,
+                },
+            );
+        }
+        if let Some(maps) = preview {
+            maps.check().map_err(|detail| {
+                CoordError::Invalid(format!("the preview of step {}: {detail}", m.step))
+            })?;
+            self.live.set_preview(
+                job_id,
+                a.branch,
+                Preview {
+                    maps,
                     at_ms: record.at_ms,
                 },
             );
@@ -420,7 +435,7 @@ mod tests {
             non_finite: false,
         };
         assert!(matches!(
-            c.record_metrics(&job, &a_sup.id, m, None),
+            c.record_metrics(&job, &a_sup.id, m, None, None),
             Err(CoordError::Stale(_))
         ));
     }

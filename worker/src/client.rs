@@ -51,7 +51,8 @@ pub struct CoordinatorClient {
 }
 
 impl CoordinatorClient {
-    /// A client that connects on first use and reconnects after failures.
+    /// A client that connects on first use and reconnects after failures. Call it inside the tokio runtime
+    /// (the channel's connection task is spawned on it).
     pub fn new(url: &str) -> Result<CoordinatorClient, ClientError> {
         let endpoint = Endpoint::from_shared(url.to_string())
             .map_err(|source| ClientError::BadUrl {

@@ -6,7 +6,9 @@ use crate::client::{ClientError, CoordinatorClient};
 use common::pb;
 use common::peer::{Peer, PeerError, Prediction};
 use half::slice::HalfFloatSliceExt;
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
 use tokio::runtime::Handle;
 use tokio::sync::watch;
 use tonic::Code;
@@ -80,53 +82,66 @@ fn peer_error(e: ClientError, timeout: Duration) -> PeerError {
     }
 }
 
+/// Which assignment's exchange this is.
+#[derive(Clone, Debug)]
+pub struct ExchangeTag {
+    pub job_id: String,
+    pub assignment_id: String,
+    pub branch: pb::Branch,
+}
+
+/// How an assignment learns it must stop: the worker's cancel signal, and a flag this peer raises when the
+/// coordinator aborts the exchange (the job was paused, cancelled or failed elsewhere).
+#[derive(Clone)]
+pub struct Stop {
+    pub cancel: watch::Receiver<bool>,
+    pub aborted: Arc<AtomicBool>,
+}
+
+impl Stop {
+    /// The assignment was ended from outside (not by an error of its own).
+    pub fn requested(&self) -> bool {
+        *self.cancel.borrow() || self.aborted.load(Ordering::SeqCst)
+    }
+}
+
 /// One branch's end of a mutual job's exchange.
 pub struct GrpcPeer {
     client: CoordinatorClient,
     runtime: Handle,
-    job_id: String,
-    assignment_id: String,
-    branch: pb::Branch,
+    tag: ExchangeTag,
     timeout: Duration,
-    cancel: watch::Receiver<bool>,
-    /// Wall time of the last exchange (encode, call, wait for the peer, decode).
-    pub last_ms: f64,
+    stop: Stop,
 }
 
 impl GrpcPeer {
     pub fn new(
         client: CoordinatorClient,
         runtime: Handle,
-        job_id: String,
-        assignment_id: String,
-        branch: pb::Branch,
+        tag: ExchangeTag,
         timeout: Duration,
-        cancel: watch::Receiver<bool>,
+        stop: Stop,
     ) -> GrpcPeer {
         GrpcPeer {
             client,
             runtime,
-            job_id,
-            assignment_id,
-            branch,
+            tag,
             timeout,
-            cancel,
-            last_ms: 0.0,
+            stop,
         }
     }
 }
 
 impl Peer for GrpcPeer {
     fn exchange(&mut self, ours: &Prediction) -> Result<Prediction, PeerError> {
-        let t = Instant::now();
         ours.validate()?;
         let req = pb::ExchangeRequest {
-            job_id: self.job_id.clone(),
-            assignment_id: self.assignment_id.clone(),
-            branch: self.branch as i32,
+            job_id: self.tag.job_id.clone(),
+            assignment_id: self.tag.assignment_id.clone(),
+            branch: self.tag.branch as i32,
             prediction: Some(to_wire(ours)),
         };
-        let mut cancel = self.cancel.clone();
+        let mut cancel = self.stop.cancel.clone();
         let call = self.client.exchange(req, self.timeout);
         let answer = self.runtime.block_on(async {
             tokio::select! {
@@ -136,7 +151,12 @@ impl Peer for GrpcPeer {
         });
         let answer = match answer {
             None => return Err(PeerError::Refused("the assignment was cancelled".into())),
-            Some(r) => r.map_err(|e| peer_error(e, self.timeout))?,
+            Some(r) => r.map_err(|e| {
+                if e.code() == Some(Code::Aborted) {
+                    self.stop.aborted.store(true, Ordering::SeqCst);
+                }
+                peer_error(e, self.timeout)
+            })?,
         };
         let theirs = answer
             .peer
@@ -145,7 +165,6 @@ impl Peer for GrpcPeer {
             })
             .and_then(from_wire)?;
         theirs.check_matches(ours)?;
-        self.last_ms = t.elapsed().as_secs_f64() * 1e3;
         Ok(theirs)
     }
 }
@@ -204,6 +223,9 @@ mod tests {
             if p.step == 99 {
                 return Err(Status::deadline_exceeded("the unsup branch did not answer"));
             }
+            if p.step == 98 {
+                return Err(Status::aborted("job job-1 is paused"));
+            }
             let depth: Vec<f32> = decode_f16(&p.depth, "d")
                 .unwrap()
                 .iter()
@@ -261,16 +283,21 @@ mod tests {
                 .add_service(WorkerServiceServer::new(Mirror))
                 .serve_with_incoming(tonic::transport::server::TcpIncoming::from(listener)),
         );
-        let client = CoordinatorClient::new(&format!("http://{addr}")).unwrap();
+        let client = {
+            let _in_runtime = rt.enter();
+            CoordinatorClient::new(&format!("http://{addr}")).unwrap()
+        };
         let (_cancel_tx, cancel_rx) = watch::channel(false);
+        let stop = Stop {
+            cancel: cancel_rx,
+            aborted: Arc::default(),
+        };
         let mut peer = GrpcPeer::new(
             client,
             rt.handle().clone(),
-            "job-1".into(),
-            "job-1.g1.sup".into(),
-            pb::Branch::Sup,
+            tag(),
             Duration::from_secs(5),
-            cancel_rx,
+            stop.clone(),
         );
         // called from a plain thread, as the trainer does
         let ours = Prediction {
@@ -286,7 +313,15 @@ mod tests {
             let got = peer.exchange(&ours);
             let mut late = ours.clone();
             late.step = 99;
-            (got, peer.exchange(&late))
+            let timed_out = peer.exchange(&late);
+            assert!(
+                !stop.requested(),
+                "a timeout is the step's failure, not a stop"
+            );
+            late.step = 98;
+            assert!(matches!(peer.exchange(&late), Err(PeerError::Refused(_))));
+            assert!(stop.requested(), "an aborted exchange stops the assignment");
+            (got, timed_out)
         })
         .join()
         .unwrap();
@@ -296,22 +331,35 @@ mod tests {
         assert!(matches!(got.1, Err(PeerError::Timeout(_))), "{:?}", got.1);
     }
 
+    fn tag() -> ExchangeTag {
+        ExchangeTag {
+            job_id: "job-1".into(),
+            assignment_id: "job-1.g1.sup".into(),
+            branch: pb::Branch::Sup,
+        }
+    }
+
     #[test]
     fn invalid_predictions_never_leave_the_worker() {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
             .unwrap();
-        let client = CoordinatorClient::new("http://127.0.0.1:9").unwrap();
+        let client = {
+            let _in_runtime = rt.enter();
+            CoordinatorClient::new("http://127.0.0.1:9").unwrap()
+        };
         let (_tx, rx) = watch::channel(false);
+        let stop = Stop {
+            cancel: rx,
+            aborted: Arc::default(),
+        };
         let mut peer = GrpcPeer::new(
             client,
             rt.handle().clone(),
-            "j".into(),
-            "a".into(),
-            pb::Branch::Unsup,
+            tag(),
             Duration::from_millis(50),
-            rx,
+            stop,
         );
         let bad = Prediction {
             step: 0,

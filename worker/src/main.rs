@@ -1,30 +1,50 @@
-//! `worker`: trains one branch of the coordinator's jobs (`worker --branch sup|unsup --coordinator URL`).
+//! The worker binary: training (`worker --branch sup|unsup --coordinator URL [--threads N]`) and tool
+//! subcommands.
 
 mod client;
+mod cmd_bench;
+mod cmd_synth;
 mod grpc_peer;
 mod health;
 mod run_loop;
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 
-#[derive(Parser, Debug)]
+#[derive(Parser)]
 #[command(
     name = "worker",
-    version,
-    about = "Training worker of the mutual-distillation depth service"
+    about = "Mutual-distillation depth worker and tools",
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
 )]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// Without a subcommand: train one branch of the coordinator's jobs.
     #[command(flatten)]
     train: run_loop::TrainArgs,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write the synthetic KITTI-like dataset to disk.
+    Synth(cmd_synth::SynthArgs),
+    /// Time one branch's inference and training step, and the bilinear sampler (use a release build).
+    Bench(cmd_bench::BenchArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    run_loop::run(&cli.train)
+    match cli.command {
+        Some(Command::Synth(args)) => cmd_synth::run(&args),
+        Some(Command::Bench(args)) => cmd_bench::run(&args),
+        None => run_loop::run(&cli.train),
+    }
 }

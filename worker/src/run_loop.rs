@@ -5,7 +5,7 @@
 //! (or inside an exchange); a coordinator that restarted is registered with again.
 
 use crate::client::{ClientError, CoordinatorClient};
-use crate::grpc_peer::GrpcPeer;
+use crate::grpc_peer::{ExchangeTag, GrpcPeer, Stop};
 use crate::health::{self, Readiness};
 use anyhow::Context;
 use candle_core::Device;
@@ -139,7 +139,9 @@ async fn job_loop(args: TrainArgs, handle: Handle) -> anyhow::Result<()> {
                     }
                     break;
                 }
-                Err(e) => return Err(e).context("heartbeat refused"),
+                Err(e) => {
+                    tracing::warn!("heartbeat refused: {e}");
+                }
                 Ok(r) => match r.action {
                     Some(Action::Assign(a)) if current.is_none() => {
                         current = Some(start(&client, &handle, args.branch, a)?);
@@ -194,7 +196,10 @@ fn start(
         client: client.clone(),
         runtime: handle.clone(),
         branch,
-        cancel: cancel_rx,
+        stop: Stop {
+            cancel: cancel_rx,
+            aborted: Arc::default(),
+        },
         step: step.clone(),
         assignment_id: a.assignment_id.clone(),
         job_id: a.job_id.clone(),
@@ -219,7 +224,7 @@ struct Assignment {
     client: CoordinatorClient,
     runtime: Handle,
     branch: Branch,
-    cancel: watch::Receiver<bool>,
+    stop: Stop,
     step: Arc<AtomicU64>,
     assignment_id: String,
     job_id: String,
@@ -235,8 +240,9 @@ enum Outcome {
 }
 
 impl Assignment {
+    /// The worker or the coordinator ended this assignment.
     fn cancelled(&self) -> bool {
-        *self.cancel.borrow()
+        self.stop.requested()
     }
 
     /// Train, then tell the coordinator how it ended (a cancelled assignment is not reported: the
@@ -249,8 +255,8 @@ impl Assignment {
                 tracing::info!(assignment = %self.assignment_id, step, "assignment stopped");
                 return;
             }
-            Err(_) if self.cancelled() => {
-                tracing::info!(assignment = %self.assignment_id, step, "assignment stopped");
+            Err(e) if self.cancelled() => {
+                tracing::info!(assignment = %self.assignment_id, step, "assignment stopped: {}", describe(&e));
                 return;
             }
             Ok(Outcome::Finished(done)) => {
@@ -263,12 +269,13 @@ impl Assignment {
                 }
             }
             Err(e) => {
-                tracing::error!(assignment = %self.assignment_id, step, "assignment failed: {e:#}");
+                let error = describe(&e);
+                tracing::error!(assignment = %self.assignment_id, step, "assignment failed: {error}");
                 pb::FinishAssignmentRequest {
                     job_id: self.job_id.clone(),
                     assignment_id: self.assignment_id.clone(),
                     step,
-                    error: format!("{e:#}"),
+                    error,
                 }
             }
         };
@@ -308,11 +315,13 @@ impl Assignment {
             GrpcPeer::new(
                 self.client.clone(),
                 self.runtime.clone(),
-                self.job_id.clone(),
-                self.assignment_id.clone(),
-                pb_branch(self.branch),
+                ExchangeTag {
+                    job_id: self.job_id.clone(),
+                    assignment_id: self.assignment_id.clone(),
+                    branch: pb_branch(self.branch),
+                },
                 Duration::from_secs_f64(s.exchange_timeout_s),
-                self.cancel.clone(),
+                self.stop.clone(),
             )
         });
         for step in self.start_step..s.steps {
@@ -352,6 +361,7 @@ impl Assignment {
                     assignment_id: self.assignment_id.clone(),
                     point: Some(point),
                     thumbnail_png: report.thumbnail_png.clone().unwrap_or_default().into(),
+                    preview: report.preview.as_ref().map(crate::grpc_peer::to_wire),
                 }))?;
             }
             if done % s.checkpoint_every == 0 || last {
@@ -401,6 +411,21 @@ impl Assignment {
     }
 }
 
+/// An error and its causes in one line, each cause once (errors that print their source are not repeated).
+fn describe(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let msg = cause.to_string();
+        if !out.contains(&msg) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&msg);
+        }
+    }
+    out
+}
+
 /// An evaluation as named scalars: the seven depth metrics, and AUSE / AURG when the branch has them.
 fn eval_metrics(r: &EvalReport) -> HashMap<String, f64> {
     let m = &r.metrics;
@@ -423,4 +448,26 @@ fn eval_metrics(r: &EvalReport) -> HashMap<String, f64> {
         out.insert("aurg".into(), v);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("exchange failed: {0}")]
+    struct Outer(#[source] Inner);
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("the peer timed out")]
+    struct Inner;
+
+    #[test]
+    fn causes_are_described_once() {
+        let e = anyhow::Error::new(Outer(Inner)).context("training step 7");
+        assert_eq!(
+            describe(&e),
+            "training step 7: exchange failed: the peer timed out"
+        );
+    }
 }
