@@ -59,6 +59,12 @@ fn bad_specs_are_refused_naming_the_field_and_nothing_is_stored() {
         .collect();
     assert!(blobs.is_empty(), "{blobs:?}");
 
+    // Generic gRPC tools can discover the API through server reflection.
+    let services = cluster.reflected_services().unwrap();
+    for s in ["mdd.v1.JobService", "mdd.v1.WorkerService"] {
+        assert!(services.iter().any(|x| x == s), "{s} not in {services:?}");
+    }
+
     // A good spec goes through, and is the only job.
     let id = cluster.submit(&good).unwrap();
     let jobs = cluster

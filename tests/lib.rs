@@ -347,12 +347,51 @@ impl Cluster {
         }
     }
 
+    /// The services the coordinator lists through gRPC server reflection.
+    pub fn reflected_services(&self) -> anyhow::Result<Vec<String>> {
+        use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+        use tonic_reflection::pb::v1::ServerReflectionRequest;
+        let url = self.url();
+        self.rt.block_on(async move {
+            let mut c = ServerReflectionClient::connect(url).await?;
+            let req = ServerReflectionRequest {
+                host: String::new(),
+                message_request: Some(MessageRequest::ListServices(String::new())),
+            };
+            let mut answers = c
+                .server_reflection_info(tokio_stream::iter([req]))
+                .await?
+                .into_inner();
+            use tokio_stream::StreamExt;
+            let first = answers.next().await.context("no reflection answer")??;
+            match first.message_response {
+                Some(MessageResponse::ListServicesResponse(l)) => {
+                    Ok(l.service.into_iter().map(|s| s.name).collect())
+                }
+                other => bail!("unexpected reflection answer {other:?}"),
+            }
+        })
+    }
+
     /// Run the coordinator binary's client command with `args` against this cluster.
     pub fn cli(&self, args: &[&str]) -> anyhow::Result<std::process::Output> {
         Ok(Command::new(binary("coordinator")?)
             .args(args)
             .env("MDD_COORDINATOR", self.url())
             .output()?)
+    }
+
+    /// Start the coordinator binary's client command with `args` in the background (stdout captured).
+    pub fn cli_spawn(&self, args: &[&str]) -> anyhow::Result<Child> {
+        Ok(Command::new(binary("coordinator")?)
+            .args(args)
+            .env("MDD_COORDINATOR", self.url())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()?)
     }
 
     /// Every process's log, for failure messages.

@@ -32,6 +32,8 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     cluster.add_worker("sup").unwrap();
     cluster.add_worker("unsup").unwrap();
     let id = cluster.submit(&tiny_spec("e2e-mutual", STEPS, 4)).unwrap();
+    // A client follows the job with `coordinator watch` (the WatchJob stream) from the start.
+    let watcher = cluster.cli_spawn(&["watch", &id]).unwrap();
     let status = cluster
         .wait_state(&id, &[pb::JobState::Succeeded], Duration::from_secs(600))
         .unwrap();
@@ -121,6 +123,14 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     let m = &eval.metrics;
     assert!(m.abs_rel.is_finite() && m.abs_rel > 0.0, "{m:?}");
     assert!((0.0..=1.0).contains(&m.a1), "{m:?}");
+
+    // The watcher saw the steps, the checkpoints and the end, then stopped by itself.
+    let out = watcher.wait_with_output().unwrap();
+    let watched = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{watched}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(watched.contains(&format!("{id} succeeded")), "{watched}");
+    assert!(watched.contains("checkpoint @4"), "{watched}");
+    assert!(watched.contains("val @8"), "{watched}");
 
     // The client commands and the health endpoints answer.
     for args in [vec!["jobs"], vec!["status", id.as_str()]] {

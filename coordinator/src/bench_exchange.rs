@@ -30,6 +30,7 @@ async fn client(url: &str) -> anyhow::Result<WorkerServiceClient<Channel>> {
         .tcp_nodelay(true)
         .initial_stream_window_size(8 << 20)
         .initial_connection_window_size(32 << 20)
+        .max_frame_size(serve::MAX_FRAME)
         .connect()
         .await?;
     Ok(WorkerServiceClient::new(ch)
@@ -37,25 +38,31 @@ async fn client(url: &str) -> anyhow::Result<WorkerServiceClient<Channel>> {
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES))
 }
 
-async fn assignment(
+async fn register(
     c: &mut WorkerServiceClient<Channel>,
     branch: pb::Branch,
+) -> anyhow::Result<String> {
+    Ok(c.register(pb::RegisterRequest {
+        branch: branch as i32,
+        device: "bench".into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        hostname: "localhost".into(),
+        threads: 1,
+    })
+    .await?
+    .into_inner()
+    .worker_id)
+}
+
+/// Heartbeat until the coordinator hands this worker its assignment.
+async fn assignment(
+    c: &mut WorkerServiceClient<Channel>,
+    worker_id: &str,
 ) -> anyhow::Result<pb::Assignment> {
-    let worker_id = c
-        .register(pb::RegisterRequest {
-            branch: branch as i32,
-            device: "bench".into(),
-            version: env!("CARGO_PKG_VERSION").into(),
-            hostname: "localhost".into(),
-            threads: 1,
-        })
-        .await?
-        .into_inner()
-        .worker_id;
     for _ in 0..100 {
         let r = c
             .heartbeat(pb::HeartbeatRequest {
-                worker_id: worker_id.clone(),
+                worker_id: worker_id.to_string(),
                 assignment_id: String::new(),
                 step: 0,
             })
@@ -162,8 +169,10 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         .context("submitting the benchmark job")?;
     let mut sup = client(&url).await?;
     let mut unsup = client(&url).await?;
-    let a_sup = assignment(&mut sup, pb::Branch::Sup).await?;
-    let a_unsup = assignment(&mut unsup, pb::Branch::Unsup).await?;
+    let sup_id = register(&mut sup, pb::Branch::Sup).await?;
+    let unsup_id = register(&mut unsup, pb::Branch::Unsup).await?;
+    let a_sup = assignment(&mut sup, &sup_id).await?;
+    let a_unsup = assignment(&mut unsup, &unsup_id).await?;
 
     // f16 encoding of one side's f32 maps, as a worker does it before each exchange.
     let n = (args.batch * args.height * args.width) as usize;

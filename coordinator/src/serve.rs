@@ -17,6 +17,8 @@ use tokio::task::JoinHandle;
 /// HTTP/2 flow-control windows large enough that a 6 MB exchange is not throttled into 64 KB round trips.
 const STREAM_WINDOW: u32 = 8 << 20;
 const CONNECTION_WINDOW: u32 = 32 << 20;
+/// HTTP/2 frames of up to 1 MiB instead of 16 KiB: fewer frames per exchange.
+pub const MAX_FRAME: u32 = 1 << 20;
 
 /// A coordinator running in this process.
 pub struct Running {
@@ -96,6 +98,7 @@ pub async fn start(
     let grpc = tonic::transport::Server::builder()
         .initial_stream_window_size(STREAM_WINDOW)
         .initial_connection_window_size(CONNECTION_WINDOW)
+        .max_frame_size(MAX_FRAME)
         .add_service(reflection)
         .add_service(jobs)
         .add_service(workers);

@@ -141,3 +141,58 @@ pub mod testing {
         (dir, c)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::CoordError;
+    use crate::workers::{HeartbeatAnswer, WorkerInfo};
+    use common::spec::Branch;
+
+    fn info(branch: Branch) -> WorkerInfo {
+        WorkerInfo {
+            branch,
+            device: "cpu".into(),
+            version: "test".into(),
+            hostname: "h".into(),
+            threads: 1,
+        }
+    }
+
+    #[test]
+    fn running_jobs_pause_across_a_restart_and_resume_with_new_workers() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = Config {
+            data_dir: dir.path().to_path_buf(),
+            data_roots: vec![],
+            heartbeat_timeout: Duration::from_secs(5),
+        };
+        let t0 = Instant::now();
+        let (job, old_worker) = {
+            let c = Coordinator::open(config.clone()).unwrap();
+            let job = c.submit("[schedule]\nsteps = 5\n").unwrap();
+            let sup = c.register(info(Branch::Sup), t0).unwrap();
+            c.register(info(Branch::Unsup), t0).unwrap();
+            assert!(matches!(c.heartbeat(&sup, "", 0, t0).unwrap(), HeartbeatAnswer::Assign { .. }));
+            assert_eq!(c.job_view(&job).unwrap().record.state, JobState::Running);
+            c.store.flush().unwrap();
+            (job, sup)
+        };
+        let c = Coordinator::open(config).unwrap();
+        let v = c.job_view(&job).unwrap();
+        assert_eq!(v.record.state, JobState::Paused);
+        assert!(v.record.message.contains("restarted"), "{}", v.record.message);
+        assert!(matches!(
+            c.heartbeat(&old_worker, "job-x", 1, t0),
+            Err(CoordError::NotFound(_))
+        ));
+        let sup = c.register(info(Branch::Sup), t0).unwrap();
+        let unsup = c.register(info(Branch::Unsup), t0).unwrap();
+        assert_ne!(sup, old_worker, "ids stay unique across restarts");
+        match c.heartbeat(&unsup, "", 0, t0).unwrap() {
+            HeartbeatAnswer::Assign { assignment, .. } => assert_eq!(assignment.generation, 2),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(c.job_view(&job).unwrap().record.state, JobState::Running);
+    }
+}

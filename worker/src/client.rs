@@ -63,7 +63,8 @@ impl CoordinatorClient {
             .connect_timeout(Duration::from_secs(5))
             // Large HTTP/2 windows: a 640x192 batch-12 exchange is ~6 MB each way.
             .initial_stream_window_size(8 << 20)
-            .initial_connection_window_size(32 << 20);
+            .initial_connection_window_size(32 << 20)
+            .max_frame_size(1 << 20);
         let channel = endpoint.connect_lazy();
         Ok(CoordinatorClient {
             inner: WorkerServiceClient::new(channel)

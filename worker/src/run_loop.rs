@@ -27,9 +27,10 @@ use tonic::Code;
 /// The training mode of the `worker` binary.
 #[derive(clap::Args, Debug, Clone)]
 pub struct TrainArgs {
-    /// The branch this worker trains.
-    #[arg(long)]
-    pub branch: Branch,
+    /// The branch this worker trains (required without a subcommand; an Option only so that the tool
+    /// subcommands parse without it).
+    #[arg(long, required = true)]
+    pub branch: Option<Branch>,
     /// gRPC address of the coordinator.
     #[arg(
         long,
@@ -54,6 +55,9 @@ fn pb_branch(b: Branch) -> pb::Branch {
 
 /// Run the worker until SIGINT/SIGTERM.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
+    let branch = args
+        .branch
+        .context("--branch sup|unsup is required to train (or give a subcommand, see --help)")?;
     if let Some(n) = args.threads {
         anyhow::ensure!(n > 0, "--threads must be at least 1");
         // candle and rayon read this when their pools start, which is after this point (no thread yet).
@@ -65,7 +69,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     let handle = rt.handle().clone();
-    rt.block_on(job_loop(args.clone(), handle))
+    rt.block_on(job_loop(args.clone(), branch, handle))
 }
 
 /// A training thread and how to stop it.
@@ -85,7 +89,7 @@ impl Running {
     }
 }
 
-async fn job_loop(args: TrainArgs, handle: Handle) -> anyhow::Result<()> {
+async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Result<()> {
     let client = CoordinatorClient::new(&args.coordinator)?;
     let readiness = Readiness::default();
     if let Some(addr) = args.health_addr {
@@ -99,7 +103,7 @@ async fn job_loop(args: TrainArgs, handle: Handle) -> anyhow::Result<()> {
     loop {
         let reg = client
             .register(pb::RegisterRequest {
-                branch: pb_branch(args.branch) as i32,
+                branch: pb_branch(branch) as i32,
                 device: "cpu".into(),
                 version: env!("CARGO_PKG_VERSION").into(),
                 hostname: hostname(),
@@ -108,7 +112,7 @@ async fn job_loop(args: TrainArgs, handle: Handle) -> anyhow::Result<()> {
             .await?;
         readiness.set(true);
         let interval = Duration::from_millis(u64::from(reg.heartbeat_interval_ms).max(20));
-        tracing::info!(worker = %reg.worker_id, branch = %args.branch, coordinator = %client.url(), threads, "registered");
+        tracing::info!(worker = %reg.worker_id, branch = %branch, coordinator = %client.url(), threads, "registered");
         loop {
             if current.as_ref().is_some_and(|r| r.thread.is_finished()) {
                 let r = current.take().expect("checked above");
@@ -144,7 +148,7 @@ async fn job_loop(args: TrainArgs, handle: Handle) -> anyhow::Result<()> {
                 }
                 Ok(r) => match r.action {
                     Some(Action::Assign(a)) if current.is_none() => {
-                        current = Some(start(&client, &handle, args.branch, a)?);
+                        current = Some(start(&client, &handle, branch, a)?);
                     }
                     Some(Action::Assign(a)) => {
                         tracing::warn!(assignment = %a.assignment_id, "assigned while still busy; ignored");
