@@ -143,6 +143,9 @@ pub struct BranchTrainer {
 
 const DTYPE: DType = DType::F32;
 
+/// Smallest per-pixel photometric error used in L_U,u (σ_U* = e/μ_U stays ≥ 3e-3).
+pub const PE_FLOOR: f64 = 1e-4;
+
 impl BranchTrainer {
     pub fn new(spec: &JobSpec, branch: Branch, device: &Device) -> Result<Self, TrainError> {
         let role = Role::of(spec.kind, branch);
@@ -419,7 +422,9 @@ impl BranchTrainer {
                 let warped = sample_bilinear(&batch.color[f], &pix)?;
                 errors.push(photometric_error(&warped, target, l.alpha)?);
             }
-            let to_optimise = min_reprojection(&errors)?;
+            // The 1e-5 tie-breaking noise can make the minimum slightly negative, and an error of exactly 0
+            // would let log σ fall without bound under e/σ + μ log σ: floor the error before weighting by σ.
+            let to_optimise = min_reprojection(&errors)?.clamp(PE_FLOOR, f64::INFINITY)?;
             photo.push(match self.role {
                 Role::Combined => to_optimise.mean_all()?,
                 _ => uncertainty_weighted(&to_optimise, log_sigma, l.mu_u)?,

@@ -54,7 +54,10 @@ fn run_branch(
         let r = trainer.step(step, samples, Some(&mut peer)).expect("step");
         assert!(!r.non_finite, "step {step}: {:?}", r.losses);
         if step % 20 == 0 {
-            eprintln!("{branch} step {step}: total {:.4} ({:.0} ms)", r.losses["total"], r.step_ms);
+            eprintln!(
+                "{branch} step {step}: total {:.4} ({:.0} ms)",
+                r.losses["total"], r.step_ms
+            );
         }
         out.push(r.losses);
     }

@@ -31,9 +31,30 @@ struct Config {
 }
 
 const CONFIGS: [Config; 3] = [
-    Config { name: "full", width: 640, height: 192, batch: 4, encoder_width: 1.0, decoder_width: 1.0 },
-    Config { name: "full-b1", width: 640, height: 192, batch: 1, encoder_width: 1.0, decoder_width: 1.0 },
-    Config { name: "small", width: 192, height: 64, batch: 4, encoder_width: 0.5, decoder_width: 0.5 },
+    Config {
+        name: "full",
+        width: 640,
+        height: 192,
+        batch: 4,
+        encoder_width: 1.0,
+        decoder_width: 1.0,
+    },
+    Config {
+        name: "full-b1",
+        width: 640,
+        height: 192,
+        batch: 1,
+        encoder_width: 1.0,
+        decoder_width: 1.0,
+    },
+    Config {
+        name: "small",
+        width: 192,
+        height: 64,
+        batch: 4,
+        encoder_width: 0.5,
+        decoder_width: 0.5,
+    },
 ];
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -66,14 +87,22 @@ fn spec_for(c: &Config) -> Result<JobSpec> {
 }
 
 fn samples(data: &dyn Dataset, n: usize) -> Result<Vec<Sample>> {
-    (0..n).map(|i| data.get(i % data.len()).context("bench sample")).collect()
+    (0..n)
+        .map(|i| data.get(i % data.len()).context("bench sample"))
+        .collect()
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     let dev = Device::Cpu;
-    println!("# mdd bench (candle, {} threads)", candle_core::utils::get_num_threads());
+    println!(
+        "# mdd bench (candle, {} threads)",
+        candle_core::utils::get_num_threads()
+    );
     println!("{:<28} {:>10}", "measurement", "median ms");
-    for c in CONFIGS.iter().filter(|c| args.only == "all" || args.only == c.name) {
+    for c in CONFIGS
+        .iter()
+        .filter(|c| args.only == "all" || args.only == c.name)
+    {
         let spec = spec_for(c)?;
         let label = format!("{}x{} b{} w{}", c.width, c.height, c.batch, c.encoder_width);
         for branch in [Branch::Sup, Branch::Unsup] {
