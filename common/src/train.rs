@@ -97,7 +97,8 @@ pub fn frames_for(spec: &JobSpec, branch: Branch) -> Vec<FrameId> {
 pub struct StepReport {
     pub step: u64,
     /// Every loss term by name: `L_S,u`, `L_S,u'`, `filter`, `L_S,d`, `L_U,u`, `L_U,d`, `L_smooth`,
-    /// `L_S`, `L_U` (combined), `total`.
+    /// `L_S`, `L_U` (combined), `total`, and two diagnostics without gradient: `abs_err` (mean |D − D_GT| over
+    /// labelled pixels, metres) and `pe` (mean min-reprojection error).
     pub losses: BTreeMap<String, f64>,
     pub lr: f64,
     pub step_ms: f64,
@@ -337,6 +338,8 @@ impl BranchTrainer {
                 dist.push(distillation(depth, td, ts, l.distill_variant, l.tau)?);
             }
         }
+        // Diagnostic (no gradient): mean |D − D_GT| over labelled pixels at full resolution, in metres.
+        terms.insert("abs_err".into(), supervised_l1(&full[0].0.detach(), gt)?);
         let lik = (Tensor::stack(&lik, 0)?.sum_all()? / n)?;
         terms.insert("L_S,u'".into(), lik.clone());
         let mut lsu = lik;
@@ -425,6 +428,10 @@ impl BranchTrainer {
             // The 1e-5 tie-breaking noise can make the minimum slightly negative, and an error of exactly 0
             // would let log σ fall without bound under e/σ + μ log σ: floor the error before weighting by σ.
             let to_optimise = min_reprojection(&errors)?.clamp(PE_FLOOR, f64::INFINITY)?;
+            if s == 0 {
+                // Diagnostic (no gradient): the mean min-reprojection error at full resolution.
+                terms.insert("pe".into(), to_optimise.detach().mean_all()?);
+            }
             photo.push(match self.role {
                 Role::Combined => to_optimise.mean_all()?,
                 _ => uncertainty_weighted(&to_optimise, log_sigma, l.mu_u)?,

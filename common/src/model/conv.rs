@@ -49,6 +49,18 @@ impl Conv3x3 {
     }
 }
 
+impl Conv3x3 {
+    /// The same with a constant initial bias (PyTorch default init for the weight).
+    pub fn with_bias(c_in: usize, c_out: usize, bias: f64, vb: VarBuilder) -> Result<Self> {
+        let vb = vb.pp("conv");
+        let w = vb.get_with_hints((c_out, c_in, 3, 3), "weight", torch_default_conv(c_in * 9))?;
+        let b = vb.get_with_hints(c_out, "bias", candle_nn::Init::Const(bias))?;
+        Ok(Conv3x3 {
+            conv: Conv2d::new(w, Some(b), Conv2dConfig::default()),
+        })
+    }
+}
+
 impl Module for Conv3x3 {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.conv.forward(&reflect_pad2d(x, 1)?)

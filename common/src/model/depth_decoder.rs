@@ -7,6 +7,13 @@ use candle_nn::VarBuilder;
 use super::conv::{Conv3x3, ConvBlock};
 use super::scaled_channels;
 
+/// Initial bias of the disparity heads: sigmoid(−4.6) ≈ 0.01, i.e. about 9 m through disp_to_depth(0.1, 100),
+/// instead of the 0.2 m that a zero-centred head gives. Both branches work in metres (LiDAR, the rig's real
+/// baseline): starting at 0.2 m puts every stereo warp out of view (auto-masking then picks the identity
+/// everywhere and no gradient flows) and leaves the sup branch with a 10–50 m error to climb through the
+/// D² factor of the depth's derivative.
+pub const DISP_BIAS_INIT: f64 = -4.6;
+
 /// What the output head does to its raw values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DecoderOutput {
@@ -55,7 +62,13 @@ impl DepthDecoder {
                 vb.pp(format!("upconv_{i}_1")),
             )?);
             heads.push(if i < num_scales {
-                Some(Conv3x3::new(dec[i], 1, vb.pp(format!("outconv_{i}")))?)
+                let name = format!("outconv_{i}");
+                Some(match output {
+                    DecoderOutput::Sigmoid => {
+                        Conv3x3::with_bias(dec[i], 1, DISP_BIAS_INIT, vb.pp(name))?
+                    }
+                    DecoderOutput::Identity => Conv3x3::new(dec[i], 1, vb.pp(name))?,
+                })
             } else {
                 None
             });
