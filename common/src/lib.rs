@@ -12,5 +12,6 @@ pub mod model;
 pub mod ops;
 pub mod optim;
 pub mod peer;
+pub mod pretrained;
 pub mod spec;
 pub mod viz;
