@@ -3,12 +3,14 @@
 
 pub mod augment_spec;
 pub mod checkpoint;
+pub mod data;
 pub mod geometry;
 pub mod gradcheck;
 pub mod init;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod npy;
 pub mod ops;
 pub mod optim;
 pub mod peer;
