@@ -6,6 +6,10 @@
 //! `\n` so that the data starts at a multiple of 64 bytes, then the raw C-order data.
 //! Versions 2.0 and 3.0 (a `u32` header length) are read as well.
 //!
+//! Object arrays (`descr` `'|O'`, a pickle after the header) are read by [`value_from_npy_bytes`] and
+//! [`read_npz_member`] when their elements are `float32` arrays, the layout numpy writes for a list of maps of
+//! different sizes (see [`object_array`]).
+//!
 //! An `.npz` is a zip archive whose members are `<name>.npy`; [`write_npz`] deflates them like
 //! `np.savez_compressed`. Written archives are byte-for-byte reproducible: every member carries
 //! the zip epoch (1980-01-01 00:00) as its timestamp and fixed permissions.
@@ -13,6 +17,10 @@
 use std::collections::BTreeMap;
 use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
+
+pub mod object_array;
+
+pub use object_array::ObjectArray;
 
 const MAGIC: &[u8; 6] = b"\x93NUMPY";
 
@@ -36,6 +44,14 @@ pub enum NpyError {
         path: PathBuf,
         #[source]
         source: zip::result::ZipError,
+    },
+    #[error("{what}: not an object array of float32 maps as numpy writes it: {reason}")]
+    ObjectArray { what: String, reason: String },
+    #[error("{path}: the archive has no member {name:?} (it has: {found})")]
+    MissingMember {
+        path: PathBuf,
+        name: String,
+        found: String,
     },
     #[error("array {name:?}: shape {shape:?} holds {expected} values but {actual} were given")]
     ShapeMismatch {
@@ -382,4 +398,59 @@ pub fn read_npz_from<R: Read + Seek>(
         out.insert(key, array);
     }
     Ok(out)
+}
+
+/// A `.npy` array as `np.load(..., allow_pickle=True)` gives it, for the layouts this project reads.
+#[derive(Clone, Debug, PartialEq)]
+pub enum NpyValue {
+    /// A plain `float32` or `uint8` array.
+    Array(NpyArray),
+    /// An object array whose elements are `float32` arrays.
+    Objects(ObjectArray),
+}
+
+/// Parses `.npy` bytes holding a plain array or an object array of `float32` arrays.
+pub fn value_from_npy_bytes(bytes: &[u8], what: &str) -> Result<NpyValue, NpyError> {
+    let header = parse_header(bytes, what)?;
+    if header.descr != "|O" {
+        return from_npy_bytes(bytes, what).map(NpyValue::Array);
+    }
+    if header.fortran_order && header.shape.len() > 1 {
+        return Err(NpyError::FortranOrder {
+            what: what.to_string(),
+        });
+    }
+    object_array::parse_object_array(&bytes[header.data_offset..], &header.shape, what)
+        .map(NpyValue::Objects)
+}
+
+/// Reads one member (`name`, without `.npy`) of an `.npz` archive, plain or object array.
+pub fn read_npz_member(path: &Path, name: &str) -> Result<NpyValue, NpyError> {
+    let zip_err = |source| NpyError::Zip {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io_err(path))?;
+    let mut archive = zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(zip_err)?;
+    let member_name = format!("{name}.npy");
+    let index = match archive.index_for_name(&member_name) {
+        Some(i) => i,
+        None => {
+            let found = archive
+                .file_names()
+                .filter_map(Result::ok)
+                .map(|n| n.strip_suffix(".npy").unwrap_or(&n).to_string())
+                .collect::<Vec<_>>()
+                .join(", ");
+            return Err(NpyError::MissingMember {
+                path: path.to_path_buf(),
+                name: name.to_string(),
+                found,
+            });
+        }
+    };
+    let mut member = archive.by_index(index).map_err(zip_err)?;
+    let mut bytes = Vec::with_capacity(member.size() as usize);
+    member.read_to_end(&mut bytes).map_err(io_err(path))?;
+    value_from_npy_bytes(&bytes, &format!("{}:{member_name}", path.display()))
 }

@@ -230,28 +230,33 @@ fn pose_conv1_with_wrong_frame_count_is_refused() {
     );
 }
 
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mdd-pretrained-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
+fn temp_dir(tag: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("mdd-pretrained-{tag}-"))
+        .tempdir()
+        .expect("temp dir")
 }
 
 /// Rewrites the safetensors fixture with `edit` applied to its tensors.
-fn edited_fixture(tag: &str, edit: impl FnOnce(&mut BTreeMap<String, Tensor>)) -> PathBuf {
+fn edited_fixture(
+    tag: &str,
+    edit: impl FnOnce(&mut BTreeMap<String, Tensor>),
+) -> (tempfile::TempDir, PathBuf) {
     let mut tensors: BTreeMap<String, Tensor> =
         read_state_dict(&fixture("resnet18_tiny.safetensors"))
             .expect("fixture")
             .into_iter()
             .collect();
     edit(&mut tensors);
-    let path = temp_dir(tag).join("edited.safetensors");
+    let dir = temp_dir(tag);
+    let path = dir.path().join("edited.safetensors");
     candle_core::safetensors::save(&tensors.into_iter().collect(), &path).expect("save");
-    path
+    (dir, path)
 }
 
 #[test]
 fn missing_tensor_is_named() {
-    let path = edited_fixture("missing", |t| {
+    let (_dir, path) = edited_fixture("missing", |t| {
         t.remove("layer4.1.bn2.running_mean");
     });
     let (vars, _net) = depth_net(TINY_WIDTH);
@@ -266,7 +271,7 @@ fn missing_tensor_is_named() {
 
 #[test]
 fn tensor_of_another_architecture_is_named() {
-    let path = edited_fixture("unexpected", |t| {
+    let (_dir, path) = edited_fixture("unexpected", |t| {
         let w = t["layer1.1.conv1.weight"].clone();
         t.insert("layer1.2.conv1.weight".into(), w);
     });
@@ -280,7 +285,8 @@ fn tensor_of_another_architecture_is_named() {
 #[test]
 fn unreadable_and_unknown_files_are_named() {
     let (vars, _net) = depth_net(TINY_WIDTH);
-    let dir = temp_dir("bad");
+    let tmp = temp_dir("bad");
+    let dir = tmp.path();
     let missing = dir.join("nope.pth");
     let err = load_pretrained_encoder(&vars, "encoder", &missing, 1).unwrap_err();
     assert!(err.to_string().contains("nope.pth"), "{err}");
