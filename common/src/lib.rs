@@ -4,6 +4,8 @@
 pub mod augment_spec;
 pub mod checkpoint;
 pub mod data;
+pub mod evaluate;
+pub mod evaluate_saved;
 pub mod geometry;
 pub mod gradcheck;
 pub mod init;
@@ -14,6 +16,7 @@ pub mod npy;
 pub mod ops;
 pub mod optim;
 pub mod peer;
+pub mod predict;
 pub mod pretrained;
 pub mod spec;
 pub mod viz;

@@ -1,0 +1,218 @@
+//! Depth and uncertainty for a user's own image, at the image's own resolution (`worker predict`).
+//!
+//! The image (any size; RGB, RGBA or grey; PNG or JPEG) is resized to the network's input size with the
+//! antialiased Lanczos-3 filter the data pipeline trains with ([`resize_image`]), goes through the network in
+//! eval mode, and the finest sigmoid disparity and log σ are resized back to the original size bilinearly
+//! (OpenCV `INTER_LINEAR`, as Monodepth2 upsamples with `align_corners = False`). Depth is then
+//! `disp_to_depth` of the full-size disparity: interpolating the disparity, not the depth, as Monodepth2 does.
+//!
+//! [`write_prediction`] writes, for an input named `STEM.ext`:
+//! `STEM_depth.npy` (float32 H×W metres), `STEM_depth.png` (uint16, value/256 m: KITTI's convention, 0 where
+//! the depth does not fit), `STEM_depth_magma.png` (Monodepth2's colourised disparity), `STEM_uncertainty.npy`
+//! (float32 H×W log σ) and `STEM_uncertainty_hot.png` (log σ coloured hot, min to max).
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+
+use crate::data::image_io::depth_png_bytes;
+use crate::data::resize::resize_image;
+use crate::data::{DepthMap, Rgb8};
+use crate::geometry::disp_to_depth_value;
+use crate::metrics::{resize_inter_linear, MapView, MetricsError};
+use crate::model::DepthNet;
+use crate::npy::{to_npy_bytes, NpyArray, NpyData};
+use crate::spec::JobSpec;
+use crate::viz::{depth_to_png, log_sigma_to_png, VizError};
+
+/// What can go wrong predicting for one image.
+#[derive(Debug, thiserror::Error)]
+pub enum PredictError {
+    #[error("{path}: cannot read the file: {source}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: not a readable PNG or JPEG image: {source}")]
+    Decode {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("{path}: the image has no pixels ({width}x{height})")]
+    EmptyImage {
+        path: PathBuf,
+        width: usize,
+        height: usize,
+    },
+    #[error(
+        "network input size {width}x{height} is invalid: both sides must be positive multiples of 32 \
+         (the encoder downsamples 32 times)"
+    )]
+    NetworkSize { width: usize, height: usize },
+    #[error("{path}: cannot write: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("a {width}x{height} prediction needs {} values per map, but has {depth} depth and {log_sigma} log sigma values", width * height)]
+    Shape {
+        width: usize,
+        height: usize,
+        depth: usize,
+        log_sigma: usize,
+    },
+    #[error("resizing the prediction: {0}")]
+    Resize(#[from] MetricsError),
+    #[error("colourising the prediction: {0}")]
+    Viz(#[from] VizError),
+    #[error("the network failed: {0}")]
+    Network(#[from] candle_core::Error),
+}
+
+/// A prediction at the input image's resolution, row-major `height × width`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    pub width: usize,
+    pub height: usize,
+    /// Depth in metres.
+    pub depth: Vec<f32>,
+    /// log σ of the depth.
+    pub log_sigma: Vec<f32>,
+}
+
+/// Reads a PNG or JPEG as 8-bit RGB: grey is replicated to three channels, alpha is dropped, 16-bit
+/// images are scaled to 8 bits. Errors name the file.
+pub fn read_image(path: &Path) -> Result<Rgb8, PredictError> {
+    let bytes = std::fs::read(path).map_err(|source| PredictError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let decode_err = |source| PredictError::Decode {
+        path: path.to_path_buf(),
+        source,
+    };
+    let img = image::ImageReader::new(Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|source| PredictError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?
+        .decode()
+        .map_err(decode_err)?
+        .into_rgb8();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if w == 0 || h == 0 {
+        return Err(PredictError::EmptyImage {
+            path: path.to_path_buf(),
+            width: w,
+            height: h,
+        });
+    }
+    Ok(Rgb8 {
+        w,
+        h,
+        data: img.into_raw(),
+    })
+}
+
+/// Predicts depth and log σ for `rgb` at its own resolution, running the network at `net_w × net_h`
+/// (multiples of 32; normally the job's training size).
+pub fn predict_image(
+    net: &DepthNet,
+    spec: &JobSpec,
+    dev: &Device,
+    rgb: &Rgb8,
+    net_w: usize,
+    net_h: usize,
+) -> Result<Prediction, PredictError> {
+    if net_w == 0 || net_h == 0 || net_w % 32 != 0 || net_h % 32 != 0 {
+        return Err(PredictError::NetworkSize {
+            width: net_w,
+            height: net_h,
+        });
+    }
+    let input = resize_image(&rgb.to_image(), net_w, net_h);
+    let x = Tensor::from_vec(input.data, (1, 3, net_h, net_w), dev)?;
+    let out = net.forward_t(&x, false)?;
+    let disp: Vec<f32> = out.disp[0].flatten_all()?.to_vec1()?;
+    let log_sigma: Vec<f32> = out.log_sigma[0].flatten_all()?.to_vec1()?;
+    let (w, h) = (rgb.w, rgb.h);
+    let disp = resize_inter_linear(
+        MapView::new("predicted disparity", &disp, net_w, net_h)?,
+        w,
+        h,
+    )?;
+    let log_sigma = resize_inter_linear(
+        MapView::new("predicted log sigma", &log_sigma, net_w, net_h)?,
+        w,
+        h,
+    )?;
+    let (min_d, max_d) = (spec.model.min_depth, spec.model.max_depth);
+    let depth = disp
+        .iter()
+        .map(|&d| disp_to_depth_value(d, min_d, max_d))
+        .collect();
+    Ok(Prediction {
+        width: w,
+        height: h,
+        depth,
+        log_sigma,
+    })
+}
+
+/// The files [`write_prediction`] writes for an input with file stem `stem`, in writing order.
+pub fn output_paths(out_dir: &Path, stem: &str) -> [PathBuf; 5] {
+    [
+        out_dir.join(format!("{stem}_depth.npy")),
+        out_dir.join(format!("{stem}_depth.png")),
+        out_dir.join(format!("{stem}_depth_magma.png")),
+        out_dir.join(format!("{stem}_uncertainty.npy")),
+        out_dir.join(format!("{stem}_uncertainty_hot.png")),
+    ]
+}
+
+/// Writes the five outputs of one prediction (see the module documentation) and returns their paths.
+pub fn write_prediction(
+    out_dir: &Path,
+    stem: &str,
+    p: &Prediction,
+) -> Result<[PathBuf; 5], PredictError> {
+    let paths = output_paths(out_dir, stem);
+    let n = p.width * p.height;
+    if p.depth.len() != n || p.log_sigma.len() != n {
+        return Err(PredictError::Shape {
+            width: p.width,
+            height: p.height,
+            depth: p.depth.len(),
+            log_sigma: p.log_sigma.len(),
+        });
+    }
+    let map = |name: &str, v: &[f32]| {
+        let a = NpyArray::new(name, vec![p.height, p.width], NpyData::F32(v.to_vec()))
+            .expect("the map sizes were checked above");
+        to_npy_bytes(&a)
+    };
+    let depth_map = DepthMap {
+        h: p.height,
+        w: p.width,
+        data: p.depth.clone(),
+    };
+    let contents: [Vec<u8>; 5] = [
+        map("depth", &p.depth),
+        depth_png_bytes(&depth_map),
+        depth_to_png(&p.depth, p.width, p.height)?,
+        map("log_sigma", &p.log_sigma),
+        log_sigma_to_png(&p.log_sigma, p.width, p.height)?,
+    ];
+    for (path, bytes) in paths.iter().zip(contents) {
+        std::fs::write(path, bytes).map_err(|source| PredictError::Write {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    Ok(paths)
+}
