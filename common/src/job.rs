@@ -1,6 +1,9 @@
 //! The datasets of a job: train, validation and test lists, opened from the job spec for one branch.
 
-use crate::data::{DataConfig, DataError, Dataset, GtSource, KittiDataset, SparseSource, Split, SyntheticConfig, SyntheticDataset};
+use crate::data::{
+    DataConfig, DataError, Dataset, GtSource, KittiDataset, SparseSource, Split, SyntheticConfig,
+    SyntheticDataset,
+};
 use crate::spec::{Branch, DataSource, JobSpec, SparseKind};
 use crate::train::{frames_for, Role};
 
@@ -59,22 +62,45 @@ pub fn open_job_data(spec: &JobSpec, branch: Branch) -> Result<JobData, DataErro
             let cfg = synthetic_config(spec);
             Ok(JobData {
                 train: Box::new(SyntheticDataset::new(cfg.clone(), Split::Train, train_cfg)?),
-                val: Box::new(SyntheticDataset::new(cfg.clone(), Split::Val, eval_cfg.clone())?),
+                val: Box::new(SyntheticDataset::new(
+                    cfg.clone(),
+                    Split::Val,
+                    eval_cfg.clone(),
+                )?),
                 test: Box::new(SyntheticDataset::new(cfg, Split::Test, eval_cfg)?),
             })
         }
         DataSource::Kitti => {
             let d = &spec.dataset;
-            let root = d.root.as_ref().ok_or_else(|| DataError::Config("dataset.root is not set".into()))?;
-            let resolve = |p: &std::path::Path| if p.is_absolute() { p.to_path_buf() } else { root.join(p) };
-            let train_split =
-                d.train_split.as_ref().ok_or_else(|| DataError::Config("dataset.train_split is not set".into()))?;
+            let root = d
+                .root
+                .as_ref()
+                .ok_or_else(|| DataError::Config("dataset.root is not set".into()))?;
+            let resolve = |p: &std::path::Path| {
+                if p.is_absolute() {
+                    p.to_path_buf()
+                } else {
+                    root.join(p)
+                }
+            };
+            let train_split = d
+                .train_split
+                .as_ref()
+                .ok_or_else(|| DataError::Config("dataset.train_split is not set".into()))?;
             let train = KittiDataset::open(root, &resolve(train_split), train_cfg)?;
             let val_split = d.val_split.as_ref().unwrap_or(train_split);
-            let test_split = d.test_split.as_ref().or(d.val_split.as_ref()).unwrap_or(train_split);
+            let test_split = d
+                .test_split
+                .as_ref()
+                .or(d.val_split.as_ref())
+                .unwrap_or(train_split);
             Ok(JobData {
                 train: Box::new(train),
-                val: Box::new(KittiDataset::open(root, &resolve(val_split), eval_cfg.clone())?),
+                val: Box::new(KittiDataset::open(
+                    root,
+                    &resolve(val_split),
+                    eval_cfg.clone(),
+                )?),
                 test: Box::new(KittiDataset::open(root, &resolve(test_split), eval_cfg)?),
             })
         }

@@ -1,7 +1,6 @@
 //! Everything the coordinator and the workers share: the job spec, the networks and the differentiable ops
 //! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
 
-pub mod augment_spec;
 pub mod checkpoint;
 pub mod data;
 pub mod evaluate;
@@ -9,6 +8,7 @@ pub mod evaluate_saved;
 pub mod geometry;
 pub mod gradcheck;
 pub mod init;
+pub mod job;
 pub mod losses;
 pub mod metrics;
 pub mod model;
@@ -19,4 +19,5 @@ pub mod peer;
 pub mod predict;
 pub mod pretrained;
 pub mod spec;
+pub mod train;
 pub mod viz;

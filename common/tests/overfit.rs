@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use candle_core::Device;
-use common::data::{batch_indices, Dataset};
+use common::data::batch_indices;
 use common::job::open_job_data;
 use common::peer::InProcessPeer;
 use common::spec::{Branch, JobSpec};
@@ -15,8 +15,8 @@ name = "overfit"
 kind = "mutual"
 seed = 3
 [dataset]
-width = 64
-height = 32
+width = 96
+height = 64
 drives = 1
 frames_per_drive = 8
 [model]
@@ -53,6 +53,9 @@ fn run_branch(
             .collect();
         let r = trainer.step(step, samples, Some(&mut peer)).expect("step");
         assert!(!r.non_finite, "step {step}: {:?}", r.losses);
+        if step % 20 == 0 {
+            eprintln!("{branch} step {step}: total {:.4} ({:.0} ms)", r.losses["total"], r.step_ms);
+        }
         out.push(r.losses);
     }
     out

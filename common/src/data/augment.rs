@@ -63,6 +63,7 @@ fn d_noise_std() -> f32 {
 /// brightness/contrast/saturation 0.2, hue 0.1); the instance-aware noise is off by default,
 /// with p = 1 and a pixel-noise σ of 0.02 (our choice: the paper gives no value).
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct AugmentSpec {
     #[serde(default = "d_true")]
     pub flip: bool,
@@ -229,4 +230,35 @@ pub fn instance_noise(
         };
     }
     noisy
+}
+
+impl AugmentSpec {
+    /// Ranges and probabilities must make sense; the message names the offending key.
+    pub fn validate(&self) -> Result<(), String> {
+        for (k, v) in [
+            ("p_flip", self.p_flip),
+            ("p_jitter", self.p_jitter),
+            ("p_noise", self.p_noise),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{k} = {v}: must be a probability in [0, 1]"));
+            }
+        }
+        for (k, v) in [
+            ("brightness", self.brightness),
+            ("contrast", self.contrast),
+            ("saturation", self.saturation),
+        ] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(format!("{k} = {v}: must be in [0, 1)"));
+            }
+        }
+        if !(0.0..=0.5).contains(&self.hue) {
+            return Err(format!("hue = {}: must be in [0, 0.5]", self.hue));
+        }
+        if !(self.noise_std.is_finite() && (0.0..=1.0).contains(&self.noise_std)) {
+            return Err(format!("noise_std = {}: must be in [0, 1]", self.noise_std));
+        }
+        Ok(())
+    }
 }
