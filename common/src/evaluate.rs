@@ -55,14 +55,8 @@ pub enum EvalError {
         #[source]
         source: MetricsError,
     },
-    #[error(
-        "nothing to evaluate: the dataset {name:?} has {len} samples and the limit is {limit}"
-    )]
-    Empty {
-        name: String,
-        len: usize,
-        limit: usize,
-    },
+    #[error("nothing to evaluate: the dataset {name:?} has no samples")]
+    Empty { name: String },
     #[error("the network failed: {0}")]
     Network(#[from] candle_core::Error),
 }
@@ -133,8 +127,8 @@ fn infer(
     })
 }
 
-/// Evaluates `net` on the first `limit` samples of `data` (all of them when `limit >= data.len()`) with the
-/// protocol `opts`. See the module documentation for what is computed.
+/// Evaluates `net` on the first `limit` samples of `data` (all of them when `limit` is 0 or at least
+/// `data.len()`) with the protocol `opts`. See the module documentation for what is computed.
 pub fn evaluate_model(
     net: &DepthNet,
     spec: &JobSpec,
@@ -168,12 +162,14 @@ pub fn evaluate_model_with_progress(
     post_process: bool,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<EvalSummary, EvalError> {
-    let total = limit.min(data.len());
+    let total = if limit == 0 {
+        data.len()
+    } else {
+        limit.min(data.len())
+    };
     if total == 0 {
         return Err(EvalError::Empty {
             name: data.name().to_string(),
-            len: data.len(),
-            limit,
         });
     }
     let (net_h, net_w) = (spec.dataset.height, spec.dataset.width);

@@ -2,8 +2,9 @@
 //!
 //! * `--checkpoint CKPT --data DIR --split val|test`: runs a branch checkpoint over a split of a KITTI-layout
 //!   tree (`DIR/splits/<name>/<split>_files.txt`, as `worker synth` writes it) and also reports AUSE/AURG of the
-//!   predicted σ. Our networks predict metric depth, so no scaling is applied unless `--median-scaling` or
-//!   `--scale F` asks for it.
+//!   predicted σ, with the protocol the trainer validates with (`eval_options_for`: metric depth, median
+//!   scaling only for a model trained on monocular video alone) unless `--median-scaling`, `--scale F` or
+//!   `--eval-split` say otherwise.
 //! * `--pred PRED.npy --gt gt_depths.npz`: Monodepth2's `evaluate_depth.py --ext_disp_to_eval` on saved
 //!   disparities, with its defaults (median scaling on; `--eval-stereo` for ×5.4 without it).
 //!
@@ -18,8 +19,8 @@ use common::evaluate::{evaluate_model_with_progress, EvalSummary};
 use common::evaluate_saved::evaluate_saved_files;
 use common::metrics::protocol::RatioStats;
 use common::metrics::{BatchEval, DepthMetrics, EvalOptions, EvalSplit, UncertaintyMetrics};
-use common::spec::{Branch, JobKind, JobSpec, UnsupMode};
-use common::train::LoadedModel;
+use common::spec::{Branch, JobSpec};
+use common::train::{eval_options_for, LoadedModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -87,9 +88,10 @@ pub struct EvalArgs {
     /// Monodepth2's ground truth (`data`: N x H x W float32, or an object array of H_i x W_i maps).
     #[arg(long, value_name = "gt_depths.npz", requires = "pred")]
     pub gt: Option<PathBuf>,
-    /// The evaluation mask.
-    #[arg(long, value_enum, default_value = "eigen")]
-    pub eval_split: EvalSplitArg,
+    /// The evaluation mask (default: eigen for saved predictions; for a checkpoint, what the trainer
+    /// validates with: eigen on KITTI, other on synthetic data).
+    #[arg(long, value_enum)]
+    pub eval_split: Option<EvalSplitArg>,
     /// Stereo-trained predictions: ×5.4 and no median scaling (Monodepth2's --eval_stereo).
     #[arg(long, requires = "pred")]
     pub eval_stereo: bool,
@@ -145,7 +147,7 @@ fn check_scale(scale: Option<f64>) -> Result<()> {
 
 fn saved_options(args: &EvalArgs) -> Result<EvalOptions> {
     check_scale(args.scale)?;
-    let split = EvalSplit::from(args.eval_split);
+    let split = args.eval_split.map_or(EvalSplit::Eigen, EvalSplit::from);
     let mut opts = if args.eval_stereo {
         if args.scale.is_some() {
             bail!("--eval-stereo sets the scale to 5.4; do not combine it with --scale");
@@ -163,24 +165,23 @@ fn saved_options(args: &EvalArgs) -> Result<EvalOptions> {
     Ok(opts)
 }
 
-/// Whether a checkpoint's depth has no metric scale: an unsupervised, monocular-only model.
-fn scale_ambiguous(spec: &JobSpec, branch: Branch) -> bool {
-    spec.kind == JobKind::UnsupOnly
-        && branch == Branch::Unsup
-        && spec.loss.unsup_mode == UnsupMode::M
-}
-
+/// The trainer's protocol for this branch ([`eval_options_for`]: metric depth, or median scaling for a model
+/// trained on monocular video alone), with the mask and scaling flags applied on top.
 fn checkpoint_options(args: &EvalArgs, spec: &JobSpec, branch: Branch) -> Result<EvalOptions> {
     check_scale(args.scale)?;
-    let mut opts = EvalOptions::metric(EvalSplit::from(args.eval_split));
+    let mut opts = eval_options_for(spec, branch);
+    if let Some(split) = args.eval_split {
+        opts.split = split.into();
+    }
     if args.median_scaling {
         opts.median_scaling = true;
     } else if let Some(s) = args.scale {
         opts.scale = s;
-    } else if scale_ambiguous(spec, branch) {
-        tracing::warn!(
-            "this checkpoint was trained on monocular video alone, so its depth has no metric scale; \
-             pass --median-scaling to compare with Monodepth2's mono numbers"
+        opts.median_scaling = false;
+    } else if opts.median_scaling {
+        tracing::info!(
+            "this checkpoint was trained on monocular video alone, so its depth has no metric scale: \
+             evaluating with per-image median scaling (pass --scale 1 for raw depths)"
         );
     }
     Ok(opts)
