@@ -71,16 +71,17 @@ fn layout_err(path: &Path, reason: impl Into<String>) -> SavedEvalError {
 pub fn load_disparities(path: &Path) -> Result<SavedDisparities, SavedEvalError> {
     let a = read_npy(path)?;
     let shape = a.shape.clone();
-    let (n, height, width) =
-        match shape.as_slice() {
-            [n, h, w] | [n, 1, h, w] => (*n, *h, *w),
-            other => return Err(layout_err(
+    let (n, height, width) = match shape.as_slice() {
+        [n, h, w] | [n, 1, h, w] => (*n, *h, *w),
+        other => {
+            return Err(layout_err(
                 path,
                 format!(
                     "predictions must be an N x H x W array of disparities, found shape {other:?}"
                 ),
-            )),
-        };
+            ))
+        }
+    };
     let Some(data) = a.as_f32() else {
         return Err(layout_err(
             path,
