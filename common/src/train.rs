@@ -30,6 +30,7 @@ use crate::ops::resize_bilinear;
 use crate::ops::sample_bilinear;
 use crate::optim::Adam;
 use crate::peer::{Peer, PeerError, Prediction};
+use crate::pretrained::load_pretrained_encoder;
 use crate::spec::{Branch, JobKind, JobSpec, UnsupMode};
 
 #[derive(Debug, thiserror::Error)]
@@ -172,6 +173,16 @@ impl BranchTrainer {
         } else {
             None
         };
+        if let Some(path) = &spec.model.pretrained {
+            let n = load_pretrained_encoder(&vars, "encoder", path, 1)
+                .map_err(|e| TrainError::Batch(format!("model.pretrained: {e}")))?;
+            tracing::info!(tensors = n, path = %path.display(), "loaded pretrained depth encoder");
+            if pose.is_some() {
+                load_pretrained_encoder(&vars, "pose_encoder", path, 2).map_err(|e| {
+                    TrainError::Batch(format!("model.pretrained (pose encoder): {e}"))
+                })?;
+            }
+        }
         let params = trainable(&vars);
         let s = &spec.schedule;
         let adam = Adam::new(params, s.beta1, s.beta2, s.eps)?;
