@@ -3,6 +3,8 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod evaluate;
+pub mod evaluate_saved;
 pub mod geometry;
 pub mod gradcheck;
 pub mod init;
@@ -15,6 +17,8 @@ pub mod ops;
 pub mod optim;
 pub mod pb;
 pub mod peer;
+pub mod predict;
+pub mod pretrained;
 pub mod spec;
 pub mod train;
 pub mod viz;

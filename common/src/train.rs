@@ -30,6 +30,7 @@ use crate::ops::resize_bilinear;
 use crate::ops::sample_bilinear;
 use crate::optim::Adam;
 use crate::peer::{Peer, PeerError, Prediction};
+use crate::pretrained::load_pretrained_encoder;
 use crate::spec::{Branch, JobKind, JobSpec, UnsupMode};
 
 #[derive(Debug, thiserror::Error)]
@@ -97,7 +98,8 @@ pub fn frames_for(spec: &JobSpec, branch: Branch) -> Vec<FrameId> {
 pub struct StepReport {
     pub step: u64,
     /// Every loss term by name: `L_S,u`, `L_S,u'`, `filter`, `L_S,d`, `L_U,u`, `L_U,d`, `L_smooth`,
-    /// `L_S`, `L_U` (combined), `total`.
+    /// `L_S`, `L_U` (combined), `total`, and two diagnostics without gradient: `abs_err` (mean |D − D_GT| over
+    /// labelled pixels, metres) and `pe` (mean min-reprojection error).
     pub losses: BTreeMap<String, f64>,
     pub lr: f64,
     pub step_ms: f64,
@@ -143,6 +145,9 @@ pub struct BranchTrainer {
 
 const DTYPE: DType = DType::F32;
 
+/// Smallest per-pixel photometric error used in L_U,u (σ_U* = e/μ_U stays ≥ 3e-3).
+pub const PE_FLOOR: f64 = 1e-4;
+
 impl BranchTrainer {
     pub fn new(spec: &JobSpec, branch: Branch, device: &Device) -> Result<Self, TrainError> {
         let role = Role::of(spec.kind, branch);
@@ -168,6 +173,16 @@ impl BranchTrainer {
         } else {
             None
         };
+        if let Some(path) = &spec.model.pretrained {
+            let n = load_pretrained_encoder(&vars, "encoder", path, 1)
+                .map_err(|e| TrainError::Batch(format!("model.pretrained: {e}")))?;
+            tracing::info!(tensors = n, path = %path.display(), "loaded pretrained depth encoder");
+            if pose.is_some() {
+                load_pretrained_encoder(&vars, "pose_encoder", path, 2).map_err(|e| {
+                    TrainError::Batch(format!("model.pretrained (pose encoder): {e}"))
+                })?;
+            }
+        }
         let params = trainable(&vars);
         let s = &spec.schedule;
         let adam = Adam::new(params, s.beta1, s.beta2, s.eps)?;
@@ -334,6 +349,8 @@ impl BranchTrainer {
                 dist.push(distillation(depth, td, ts, l.distill_variant, l.tau)?);
             }
         }
+        // Diagnostic (no gradient): mean |D − D_GT| over labelled pixels at full resolution, in metres.
+        terms.insert("abs_err".into(), supervised_l1(&full[0].0.detach(), gt)?);
         let lik = (Tensor::stack(&lik, 0)?.sum_all()? / n)?;
         terms.insert("L_S,u'".into(), lik.clone());
         let mut lsu = lik;
@@ -419,7 +436,13 @@ impl BranchTrainer {
                 let warped = sample_bilinear(&batch.color[f], &pix)?;
                 errors.push(photometric_error(&warped, target, l.alpha)?);
             }
-            let to_optimise = min_reprojection(&errors)?;
+            // The 1e-5 tie-breaking noise can make the minimum slightly negative, and an error of exactly 0
+            // would let log σ fall without bound under e/σ + μ log σ: floor the error before weighting by σ.
+            let to_optimise = min_reprojection(&errors)?.clamp(PE_FLOOR, f64::INFINITY)?;
+            if s == 0 {
+                // Diagnostic (no gradient): the mean min-reprojection error at full resolution.
+                terms.insert("pe".into(), to_optimise.detach().mean_all()?);
+            }
             photo.push(match self.role {
                 Role::Combined => to_optimise.mean_all()?,
                 _ => uncertainty_weighted(&to_optimise, log_sigma, l.mu_u)?,

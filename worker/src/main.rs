@@ -3,6 +3,8 @@
 
 mod client;
 mod cmd_bench;
+mod cmd_eval;
+mod cmd_predict;
 mod cmd_synth;
 mod grpc_peer;
 mod health;
@@ -31,6 +33,10 @@ enum Command {
     Synth(cmd_synth::SynthArgs),
     /// Time one branch's inference and training step, and the bilinear sampler (use a release build).
     Bench(cmd_bench::BenchArgs),
+    /// Depth metrics (Monodepth2's protocol) and AUSE/AURG of a checkpoint on a split, or of saved predictions.
+    Eval(cmd_eval::EvalArgs),
+    /// Depth and uncertainty maps for your own images, at their own resolution.
+    Predict(cmd_predict::PredictArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -45,6 +51,8 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Some(Command::Synth(args)) => cmd_synth::run(&args),
         Some(Command::Bench(args)) => cmd_bench::run(&args),
+        Some(Command::Eval(args)) => cmd_eval::run(&args),
+        Some(Command::Predict(args)) => cmd_predict::run(&args),
         None => run_loop::run(&cli.train),
     }
 }
