@@ -355,7 +355,8 @@ impl Cluster {
         use tonic_reflection::pb::v1::ServerReflectionRequest;
         let url = self.url();
         self.rt.block_on(async move {
-            let mut c = ServerReflectionClient::connect(url).await?;
+            let channel = tonic::transport::Channel::from_shared(url)?.connect().await?;
+            let mut c = ServerReflectionClient::new(channel);
             let req = ServerReflectionRequest {
                 host: String::new(),
                 message_request: Some(MessageRequest::ListServices(String::new())),
