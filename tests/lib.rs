@@ -355,7 +355,9 @@ impl Cluster {
         use tonic_reflection::pb::v1::ServerReflectionRequest;
         let url = self.url();
         self.rt.block_on(async move {
-            let channel = tonic::transport::Channel::from_shared(url)?.connect().await?;
+            let channel = tonic::transport::Channel::from_shared(url)?
+                .connect()
+                .await?;
             let mut c = ServerReflectionClient::new(channel);
             let req = ServerReflectionRequest {
                 host: String::new(),

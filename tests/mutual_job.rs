@@ -127,7 +127,11 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     // The watcher saw the steps, the checkpoints and the end, then stopped by itself.
     let out = watcher.wait_with_output().unwrap();
     let watched = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{watched}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{watched}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(watched.contains(&format!("{id} succeeded")), "{watched}");
     assert!(watched.contains("checkpoint @4"), "{watched}");
     assert!(watched.contains("val @8"), "{watched}");

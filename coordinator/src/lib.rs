@@ -9,6 +9,7 @@ pub mod bench_exchange;
 pub mod blobs;
 pub mod checkpoints;
 pub mod client_commands;
+pub mod demo;
 pub mod error;
 pub mod events;
 pub mod exchange;

@@ -2,7 +2,7 @@
 
 use clap::{Args, Parser, Subcommand};
 use common::spec::Branch;
-use mdd_coordinator::{bench_exchange, client_commands, serve, state};
+use mdd_coordinator::{bench_exchange, client_commands, demo, serve, state};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -31,6 +31,9 @@ struct Connection {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the embedded default on this machine: a coordinator, one sup and one unsup worker and the
+    /// dashboard, training a small mutual job on the built-in synthetic data.
+    Demo(demo::DemoArgs),
     /// Run the coordinator: gRPC (jobs, workers), HTTP (health, dashboard), store and scheduler.
     Serve(ServeArgs),
     /// Submit a job file (TOML); prints the job id.
@@ -118,13 +121,20 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    // The demo keeps its terminal for the progress bar: warnings only unless RUST_LOG says otherwise.
+    let default_filter = if matches!(cli.command, Command::Demo(_)) {
+        "warn"
+    } else {
+        "info"
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| default_filter.into()),
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
@@ -152,6 +162,7 @@ fn main() -> anyhow::Result<()> {
                 output,
                 conn,
             } => client_commands::export(&conn.coordinator, &job, branch, step, &output).await,
+            Command::Demo(a) => demo::run(a).await,
             Command::BenchExchange(a) => bench_exchange::run(a).await,
         }
     })

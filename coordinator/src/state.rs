@@ -173,7 +173,10 @@ mod tests {
             let job = c.submit("[schedule]\nsteps = 5\n").unwrap();
             let sup = c.register(info(Branch::Sup), t0).unwrap();
             c.register(info(Branch::Unsup), t0).unwrap();
-            assert!(matches!(c.heartbeat(&sup, "", 0, t0).unwrap(), HeartbeatAnswer::Assign { .. }));
+            assert!(matches!(
+                c.heartbeat(&sup, "", 0, t0).unwrap(),
+                HeartbeatAnswer::Assign { .. }
+            ));
             assert_eq!(c.job_view(&job).unwrap().record.state, JobState::Running);
             c.store.flush().unwrap();
             (job, sup)
@@ -181,7 +184,11 @@ mod tests {
         let c = Coordinator::open(config).unwrap();
         let v = c.job_view(&job).unwrap();
         assert_eq!(v.record.state, JobState::Paused);
-        assert!(v.record.message.contains("restarted"), "{}", v.record.message);
+        assert!(
+            v.record.message.contains("restarted"),
+            "{}",
+            v.record.message
+        );
         assert!(matches!(
             c.heartbeat(&old_worker, "job-x", 1, t0),
             Err(CoordError::NotFound(_))

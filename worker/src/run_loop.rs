@@ -328,6 +328,10 @@ impl Assignment {
                 self.stop.clone(),
             )
         });
+        // A fresh run is evaluated before its first step too, so the validation curve has its start.
+        if self.start_step == 0 && s.eval_every > 0 && s.steps > 0 {
+            self.evaluate(&trainer, &*data.val, spec.dataset.val_limit, "val", 0)?;
+        }
         for step in self.start_step..s.steps {
             if self.cancelled() {
                 return Ok(Outcome::Cancelled);
