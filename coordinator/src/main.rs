@@ -78,6 +78,8 @@ enum Command {
         #[command(flatten)]
         conn: Connection,
     },
+    /// Print a job spec with every field at its default (the paper's values), as TOML.
+    Defaults,
     /// Time the prediction exchange on loopback for one batch shape.
     BenchExchange(bench_exchange::BenchArgs),
 }
@@ -163,6 +165,10 @@ fn main() -> anyhow::Result<()> {
                 conn,
             } => client_commands::export(&conn.coordinator, &job, branch, step, &output).await,
             Command::Demo(a) => demo::run(a).await,
+            Command::Defaults => {
+                print!("{}", common::spec::JobSpec::default().to_toml());
+                Ok(())
+            }
             Command::BenchExchange(a) => bench_exchange::run(a).await,
         }
     })
