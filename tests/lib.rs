@@ -5,6 +5,7 @@
 //! `cargo build --workspace --bins`.
 
 use anyhow::{bail, Context};
+use common::auth::{with_token, AuthChannel, Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use common::pb;
 use common::pb::job_service_client::JobServiceClient;
 use std::io::{Read, Write};
@@ -12,7 +13,13 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use tonic::transport::Channel;
+
+/// The bearer token every process of a test cluster shares.
+pub const TEST_TOKEN: &str = "e2e-test-token-0123456789abcdef";
+
+pub fn test_token() -> Token {
+    Token::new(TEST_TOKEN, "the tests").expect("a valid test token")
+}
 
 /// A tiny mutual job on the built-in synthetic data: seconds per step on one CPU thread.
 pub fn tiny_spec(name: &str, steps: u64, checkpoint_every: u64) -> String {
@@ -83,6 +90,8 @@ impl Proc {
         let child = Command::new(bin)
             .args(args)
             .env("RUST_LOG", "info")
+            .env_remove(TOKEN_FILE_ENV)
+            .env(TOKEN_ENV, TEST_TOKEN)
             .stdin(Stdio::null())
             .stdout(out.try_clone()?)
             .stderr(out)
@@ -246,13 +255,20 @@ impl Cluster {
         Ok(n)
     }
 
-    pub fn jobs(&self) -> anyhow::Result<JobServiceClient<Channel>> {
+    /// A job-service client carrying the cluster's token.
+    pub fn jobs(&self) -> anyhow::Result<JobServiceClient<AuthChannel>> {
+        self.jobs_with(Some(test_token()))
+    }
+
+    /// A job-service client carrying `token` (None = no authorization header).
+    pub fn jobs_with(&self, token: Option<Token>) -> anyhow::Result<JobServiceClient<AuthChannel>> {
         let url = self.url();
         self.rt.block_on(async move {
             let ch = tonic::transport::Endpoint::from_shared(url)?
                 .connect()
                 .await?;
-            Ok(JobServiceClient::new(ch).max_decoding_message_size(pb::MAX_MESSAGE_BYTES))
+            Ok(JobServiceClient::new(with_token(ch, token))
+                .max_decoding_message_size(pb::MAX_MESSAGE_BYTES))
         })
     }
 
@@ -358,7 +374,7 @@ impl Cluster {
             let channel = tonic::transport::Channel::from_shared(url)?
                 .connect()
                 .await?;
-            let mut c = ServerReflectionClient::new(channel);
+            let mut c = ServerReflectionClient::new(with_token(channel, Some(test_token())));
             let req = ServerReflectionRequest {
                 host: String::new(),
                 message_request: Some(MessageRequest::ListServices(String::new())),
@@ -383,6 +399,8 @@ impl Cluster {
         Ok(Command::new(binary("coordinator")?)
             .args(args)
             .env("MDD_COORDINATOR", self.url())
+            .env_remove(TOKEN_FILE_ENV)
+            .env(TOKEN_ENV, TEST_TOKEN)
             .output()?)
     }
 
@@ -391,6 +409,8 @@ impl Cluster {
         Ok(Command::new(binary("coordinator")?)
             .args(args)
             .env("MDD_COORDINATOR", self.url())
+            .env_remove(TOKEN_FILE_ENV)
+            .env(TOKEN_ENV, TEST_TOKEN)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

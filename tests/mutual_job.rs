@@ -124,6 +124,27 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     assert!(m.abs_rel.is_finite() && m.abs_rel > 0.0, "{m:?}");
     assert!((0.0..=1.0).contains(&m.a1), "{m:?}");
 
+    // And `worker predict` turns the exported file into depth maps for an image of another size.
+    let img = cluster.dir.path().join("street.png");
+    let ramp: Vec<f32> = (0..150 * 100).map(|i| 1.0 + (i % 150) as f32).collect();
+    std::fs::write(&img, common::viz::depth_to_png(&ramp, 150, 100).unwrap()).unwrap();
+    let pred_dir = cluster.dir.path().join("pred");
+    let out = std::process::Command::new(mdd_e2e::binary("worker").unwrap())
+        .args(["predict", "--checkpoint", model.to_str().unwrap(), "--out"])
+        .arg(&pred_dir)
+        .arg(&img)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let depth = common::npy::read_npy(&pred_dir.join("street_depth.npy")).unwrap();
+    assert_eq!(depth.shape, vec![100, 150]);
+    let values = depth.as_f32().expect("float32 depth");
+    assert!(values.iter().all(|d| d.is_finite() && *d > 0.0));
+
     // The watcher saw the steps, the checkpoints and the end, then stopped by itself.
     let out = watcher.wait_with_output().unwrap();
     let watched = String::from_utf8_lossy(&out.stdout);

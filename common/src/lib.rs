@@ -1,6 +1,7 @@
 //! Everything the coordinator and the workers share: the job spec, the networks and the differentiable ops
 //! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
 
+pub mod auth;
 pub mod checkpoint;
 pub mod data;
 pub mod evaluate;

@@ -2,13 +2,14 @@
 //! (an in-process coordinator with a temporary data dir) and two clients on their own connections, each
 //! playing one branch of a mutual job.
 
+use crate::auth::RequireToken;
 use crate::serve;
 use crate::state::Config;
 use anyhow::{bail, Context};
+use common::auth::{with_token, AuthChannel, Token};
 use common::pb;
 use common::pb::worker_service_client::WorkerServiceClient;
 use std::time::{Duration, Instant};
-use tonic::transport::Channel;
 
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
@@ -25,7 +26,7 @@ pub struct BenchArgs {
 
 const WARMUP: u64 = 3;
 
-async fn client(url: &str) -> anyhow::Result<WorkerServiceClient<Channel>> {
+async fn client(url: &str, token: &Token) -> anyhow::Result<WorkerServiceClient<AuthChannel>> {
     let ch = tonic::transport::Endpoint::from_shared(url.to_string())?
         .tcp_nodelay(true)
         .initial_stream_window_size(8 << 20)
@@ -33,13 +34,15 @@ async fn client(url: &str) -> anyhow::Result<WorkerServiceClient<Channel>> {
         .max_frame_size(serve::MAX_FRAME)
         .connect()
         .await?;
-    Ok(WorkerServiceClient::new(ch)
-        .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(pb::MAX_MESSAGE_BYTES))
+    Ok(
+        WorkerServiceClient::new(with_token(ch, Some(token.clone())))
+            .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(pb::MAX_MESSAGE_BYTES),
+    )
 }
 
 async fn register(
-    c: &mut WorkerServiceClient<Channel>,
+    c: &mut WorkerServiceClient<AuthChannel>,
     branch: pb::Branch,
 ) -> anyhow::Result<String> {
     Ok(c.register(pb::RegisterRequest {
@@ -56,7 +59,7 @@ async fn register(
 
 /// Heartbeat until the coordinator hands this worker its assignment.
 async fn assignment(
-    c: &mut WorkerServiceClient<Channel>,
+    c: &mut WorkerServiceClient<AuthChannel>,
     worker_id: &str,
 ) -> anyhow::Result<pb::Assignment> {
     for _ in 0..100 {
@@ -102,7 +105,7 @@ fn prediction(step: u64, a: &BenchArgs, seed: u16) -> pb::Prediction {
 }
 
 async fn side(
-    mut c: WorkerServiceClient<Channel>,
+    mut c: WorkerServiceClient<AuthChannel>,
     a: pb::Assignment,
     args: &BenchArgs,
     seed: u16,
@@ -145,6 +148,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         bail!("--iters must be at least 1");
     }
     let dir = tempfile::tempdir().context("creating a temporary data dir")?;
+    // Authenticated like a real deployment, so the timing includes the token check.
+    let token = Token::random();
     let running = serve::start(
         Config {
             data_dir: dir.path().to_path_buf(),
@@ -153,6 +158,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         },
         "127.0.0.1:0".parse()?,
         "127.0.0.1:0".parse()?,
+        RequireToken::new(Some(token.clone())),
     )
     .await?;
     let url = format!("http://{}", running.grpc_addr);
@@ -167,8 +173,8 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
         .core
         .submit(&spec)
         .context("submitting the benchmark job")?;
-    let mut sup = client(&url).await?;
-    let mut unsup = client(&url).await?;
+    let mut sup = client(&url, &token).await?;
+    let mut unsup = client(&url, &token).await?;
     let sup_id = register(&mut sup, pb::Branch::Sup).await?;
     let unsup_id = register(&mut unsup, pb::Branch::Unsup).await?;
     let a_sup = assignment(&mut sup, &sup_id).await?;

@@ -2,6 +2,7 @@
 //! coordinator, printed for people.
 
 use anyhow::{bail, Context};
+use common::auth::{with_token, AuthChannel, Token};
 use common::pb;
 use common::pb::job_service_client::JobServiceClient;
 use common::spec::Branch;
@@ -9,9 +10,17 @@ use sha2::{Digest, Sha256};
 use std::io::Write;
 use std::path::Path;
 use tokio_stream::StreamExt;
-use tonic::transport::Channel;
 
-pub async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {
+/// A job-service client whose calls carry the service token from the environment.
+pub async fn connect(url: &str) -> anyhow::Result<JobServiceClient<AuthChannel>> {
+    let token = Token::from_env().context("reading the service token")?;
+    connect_with(url, token).await
+}
+
+pub async fn connect_with(
+    url: &str,
+    token: Option<Token>,
+) -> anyhow::Result<JobServiceClient<AuthChannel>> {
     let channel = tonic::transport::Endpoint::from_shared(url.to_string())
         .with_context(|| {
             format!("'{url}' is not a valid coordinator URL (e.g. http://127.0.0.1:50051)")
@@ -21,7 +30,7 @@ pub async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {
         .with_context(|| {
             format!("cannot reach the coordinator at {url}; is `coordinator serve` running?")
         })?;
-    Ok(JobServiceClient::new(channel)
+    Ok(JobServiceClient::new(with_token(channel, token))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES))
 }

@@ -3,10 +3,12 @@
 //! (or a job file) over gRPC like any client, follows it with a progress bar and prints the validation metrics
 //! of both branches at the start and at the end.
 
+use crate::auth::RequireToken;
 use crate::client_commands::{self, state_name};
 use crate::serve;
 use crate::state::Config;
 use anyhow::{bail, Context};
+use common::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use common::pb;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
@@ -83,10 +85,18 @@ fn worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
-fn spawn_worker(bin: &Path, branch: &str, url: &str, threads: usize) -> anyhow::Result<Child> {
+fn spawn_worker(
+    bin: &Path,
+    branch: &str,
+    url: &str,
+    threads: usize,
+    token: &Token,
+) -> anyhow::Result<Child> {
     let mut cmd = Command::new(bin);
     cmd.args(["--branch", branch, "--coordinator", url, "--threads"])
-        .arg(threads.to_string());
+        .arg(threads.to_string())
+        .env_remove(TOKEN_FILE_ENV)
+        .env(TOKEN_ENV, token.expose());
     if std::env::var_os("RUST_LOG").is_none() {
         cmd.env("RUST_LOG", "warn");
     }
@@ -119,7 +129,18 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         data_roots: vec![],
         heartbeat_timeout: Duration::from_secs(15),
     };
-    let running = serve::start(config, args.grpc_addr, args.http_addr).await?;
+    // The demo's own token: its workers get it through their environment, never their command line.
+    let token = match Token::from_env().context("reading the service token")? {
+        Some(t) => t,
+        None => Token::random(),
+    };
+    let running = serve::start(
+        config,
+        args.grpc_addr,
+        args.http_addr,
+        RequireToken::new(Some(token.clone())),
+    )
+    .await?;
     let url = format!("http://{}", running.grpc_addr);
     println!(
         "coordinator: gRPC on {url}, dashboard on http://{}/",
@@ -128,15 +149,15 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     let mut workers = Workers(vec![
         (
             "sup".into(),
-            spawn_worker(&worker_bin, "sup", &url, args.threads)?,
+            spawn_worker(&worker_bin, "sup", &url, args.threads, &token)?,
         ),
         (
             "unsup".into(),
-            spawn_worker(&worker_bin, "unsup", &url, args.threads)?,
+            spawn_worker(&worker_bin, "unsup", &url, args.threads, &token)?,
         ),
     ]);
 
-    let mut client = client_commands::connect(&url).await?;
+    let mut client = client_commands::connect_with(&url, Some(token.clone())).await?;
     let job_id = client
         .submit_job(pb::SubmitJobRequest { spec_toml })
         .await

@@ -5,6 +5,7 @@
 //! hold its operations; `job_service` and `worker_service` translate gRPC to them; `http` serves the probes
 //! (and, later, the dashboard).
 
+pub mod auth;
 pub mod bench_exchange;
 pub mod blobs;
 pub mod checkpoints;

@@ -1,7 +1,10 @@
 //! `coordinator`: the training service's coordinator (`serve`) and its client commands.
 
+use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
+use common::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use common::spec::Branch;
+use mdd_coordinator::auth::RequireToken;
 use mdd_coordinator::{bench_exchange, client_commands, demo, serve, state};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -96,6 +99,9 @@ struct ServeArgs {
     /// Dataset paths in job specs must lie under one of these (repeatable; none = any existing path).
     #[arg(long = "data-root")]
     data_roots: Vec<PathBuf>,
+    /// Serve without the bearer token (MDD_TOKEN / MDD_TOKEN_FILE): only on a machine you alone use.
+    #[arg(long)]
+    no_auth: bool,
     /// A worker silent this long is lost and its job pauses (e.g. 15s, 500ms, 2m).
     #[arg(long, default_value = "15s", value_parser = parse_duration)]
     heartbeat_timeout: Duration,
@@ -148,7 +154,16 @@ fn main() -> anyhow::Result<()> {
                     data_roots: a.data_roots,
                     heartbeat_timeout: a.heartbeat_timeout,
                 };
-                serve::serve(config, a.grpc_addr, a.http_addr).await
+                let token = Token::from_env().context("reading the service token")?;
+                let token = match (token, a.no_auth) {
+                    (Some(_), true) => bail!("--no-auth given but a token is set ({TOKEN_ENV} or {TOKEN_FILE_ENV}); drop one"),
+                    (None, false) => bail!(
+                        "no service token: set {TOKEN_ENV} (e.g. `export {TOKEN_ENV}=$(openssl rand -hex 32)`) or {TOKEN_FILE_ENV}, \
+                         and give the same one to workers and clients; or pass --no-auth on a machine you alone use"
+                    ),
+                    (t, _) => t,
+                };
+                serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token)).await
             }
             Command::Submit { file, conn } => {
                 client_commands::submit(&conn.coordinator, &file).await

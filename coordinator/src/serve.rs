@@ -1,6 +1,7 @@
 //! `coordinator serve`: the gRPC services (job, worker, reflection), the HTTP endpoints and the scheduler's
 //! clock over one shared [`Coordinator`], until SIGINT or SIGTERM.
 
+use crate::auth::RequireToken;
 use crate::http;
 use crate::job_service::JobApi;
 use crate::state::{Config, Coordinator};
@@ -51,6 +52,7 @@ pub async fn start(
     config: Config,
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
+    auth: RequireToken,
 ) -> anyhow::Result<Running> {
     let core = Coordinator::open(config.clone())
         .with_context(|| format!("opening data directory {}", config.data_dir.display()))?;
@@ -94,11 +96,15 @@ pub async fn start(
     let workers = pb::worker_service_server::WorkerServiceServer::new(WorkerApi::new(core.clone()))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
-    // Request authentication (issue 7) wraps these services here, as an interceptor on each.
+    if !auth.enabled() {
+        tracing::warn!("authentication is off (--no-auth): anyone who reaches {grpc_addr} can submit jobs and register workers");
+    }
+    // Every service, reflection included, behind the bearer-token check.
     let grpc = tonic::transport::Server::builder()
         .initial_stream_window_size(STREAM_WINDOW)
         .initial_connection_window_size(CONNECTION_WINDOW)
         .max_frame_size(MAX_FRAME)
+        .layer(tonic::service::InterceptorLayer::new(auth))
         .add_service(reflection)
         .add_service(jobs)
         .add_service(workers);
@@ -139,8 +145,9 @@ pub async fn serve(
     config: Config,
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
+    auth: RequireToken,
 ) -> anyhow::Result<()> {
-    let running = start(config, grpc_addr, http_addr).await?;
+    let running = start(config, grpc_addr, http_addr, auth).await?;
     println!(
         "coordinator: gRPC on {}, HTTP on http://{}",
         running.grpc_addr, running.http_addr

@@ -2,13 +2,14 @@
 //! transfer. While the coordinator is away (restarting, unreachable) calls are retried with exponential
 //! backoff; the channel reconnects by itself.
 
+use common::auth::{with_token, AuthChannel, Token};
 use common::pb;
 use common::pb::worker_service_client::WorkerServiceClient;
 use sha2::{Digest, Sha256};
 use std::future::Future;
 use std::time::{Duration, Instant};
 use tokio_stream::StreamExt;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Endpoint;
 use tonic::{Code, Status};
 
 /// First retry delay; doubled after each failure up to [`MAX_BACKOFF`].
@@ -46,14 +47,14 @@ fn transient(s: &Status) -> bool {
 
 #[derive(Clone)]
 pub struct CoordinatorClient {
-    inner: WorkerServiceClient<Channel>,
+    inner: WorkerServiceClient<AuthChannel>,
     url: String,
 }
 
 impl CoordinatorClient {
     /// A client that connects on first use and reconnects after failures. Call it inside the tokio runtime
     /// (the channel's connection task is spawned on it).
-    pub fn new(url: &str) -> Result<CoordinatorClient, ClientError> {
+    pub fn new(url: &str, token: Option<Token>) -> Result<CoordinatorClient, ClientError> {
         let endpoint = Endpoint::from_shared(url.to_string())
             .map_err(|source| ClientError::BadUrl {
                 url: url.to_string(),
@@ -67,7 +68,7 @@ impl CoordinatorClient {
             .max_frame_size(1 << 20);
         let channel = endpoint.connect_lazy();
         Ok(CoordinatorClient {
-            inner: WorkerServiceClient::new(channel)
+            inner: WorkerServiceClient::new(with_token(channel, token))
                 .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
                 .max_encoding_message_size(pb::MAX_MESSAGE_BYTES),
             url: url.to_string(),
@@ -87,7 +88,7 @@ impl CoordinatorClient {
         mut call: F,
     ) -> Result<T, ClientError>
     where
-        F: FnMut(WorkerServiceClient<Channel>) -> Fut,
+        F: FnMut(WorkerServiceClient<AuthChannel>) -> Fut,
         Fut: Future<Output = Result<tonic::Response<T>, Status>>,
     {
         let start = Instant::now();

@@ -9,6 +9,7 @@ use crate::grpc_peer::{ExchangeTag, GrpcPeer, Stop};
 use crate::health::{self, Readiness};
 use anyhow::Context;
 use candle_core::Device;
+use common::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use common::data::{batch_indices, Dataset};
 use common::job::open_job_data;
 use common::pb;
@@ -90,7 +91,11 @@ impl Running {
 }
 
 async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Result<()> {
-    let client = CoordinatorClient::new(&args.coordinator)?;
+    let token = Token::from_env().context("reading the service token")?;
+    if token.is_none() {
+        tracing::warn!("no service token ({TOKEN_ENV} or {TOKEN_FILE_ENV}): a coordinator that requires one will refuse this worker");
+    }
+    let client = CoordinatorClient::new(&args.coordinator, token)?;
     let readiness = Readiness::default();
     if let Some(addr) = args.health_addr {
         health::spawn(addr, readiness.clone()).await?;
