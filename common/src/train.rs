@@ -519,6 +519,14 @@ impl BranchTrainer {
                         sample.id, img.c, img.h, img.w
                     )));
                 }
+                // A NaN pixel would not show in the loss (ReLU maps NaN to 0) but would poison the
+                // BatchNorm statistics: refuse it here, naming the sample.
+                if let Some(i) = img.data.iter().position(|v| !v.is_finite()) {
+                    return Err(TrainError::Batch(format!(
+                        "sample {}: frame {f:?} has a non-finite pixel value {} at index {i}; check the image file",
+                        sample.id, img.data[i]
+                    )));
+                }
             }
             if self.role.uses_lidar() {
                 match &sample.sparse_depth {
