@@ -104,6 +104,16 @@ impl Proc {
         })
     }
 
+    /// Send a signal by name (`STOP` freezes the process as a hang would; `CONT` thaws it).
+    pub fn signal(&self, name: &str) -> anyhow::Result<()> {
+        let ok = Command::new("kill")
+            .args(["-s", name, &self.child.id().to_string()])
+            .status()?
+            .success();
+        anyhow::ensure!(ok, "kill -s {name} {} failed", self.name);
+        Ok(())
+    }
+
     /// SIGKILL, as a crash would.
     pub fn kill(&mut self) {
         let _ = self.child.kill();
@@ -167,6 +177,7 @@ pub struct Cluster {
     pub dir: tempfile::TempDir,
     pub grpc: SocketAddr,
     pub http: SocketAddr,
+    pub heartbeat_timeout: String,
     pub coordinator: Proc,
     pub workers: Vec<(Proc, SocketAddr)>,
     pub rt: tokio::runtime::Runtime,
@@ -178,20 +189,7 @@ impl Cluster {
         let dir = tempfile::tempdir()?;
         let grpc = free_addr();
         let http = free_addr();
-        let args: Vec<String> = [
-            "serve",
-            "--grpc-addr",
-            &grpc.to_string(),
-            "--http-addr",
-            &http.to_string(),
-            "--data-dir",
-            &dir.path().join("data").display().to_string(),
-            "--heartbeat-timeout",
-            heartbeat_timeout,
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+        let args = coordinator_args(grpc, http, dir.path(), heartbeat_timeout);
         let coordinator = Proc::spawn("coordinator", &binary("coordinator")?, &args, dir.path())?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
@@ -201,21 +199,58 @@ impl Cluster {
             dir,
             grpc,
             http,
+            heartbeat_timeout: heartbeat_timeout.to_string(),
             coordinator,
             workers: vec![],
             rt,
         };
-        let http = c.http;
+        c.wait_coordinator_ready()?;
+        Ok(c)
+    }
+
+    /// SIGKILL the coordinator and start it again on the same addresses and data dir, as after a crash.
+    pub fn restart_coordinator(&mut self) -> anyhow::Result<()> {
+        self.coordinator.kill();
+        let args = coordinator_args(
+            self.grpc,
+            self.http,
+            self.dir.path(),
+            &self.heartbeat_timeout,
+        );
+        let n = self.restarts();
+        self.coordinator = Proc::spawn(
+            &format!("coordinator-{n}"),
+            &binary("coordinator")?,
+            &args,
+            self.dir.path(),
+        )?;
+        self.wait_coordinator_ready()
+    }
+
+    fn restarts(&self) -> usize {
+        (1..)
+            .find(|n| {
+                !self
+                    .dir
+                    .path()
+                    .join(format!("coordinator-{n}.log"))
+                    .exists()
+            })
+            .expect("a free log name")
+    }
+
+    fn wait_coordinator_ready(&mut self) -> anyhow::Result<()> {
+        let http = self.http;
         let ready = wait_for("the coordinator's /readyz", Duration::from_secs(30), || {
             matches!(http_get(http, "/readyz"), Ok((200, _))).then_some(())
         });
         if let Err(e) = ready {
-            bail!("{e}\n--- coordinator log ---\n{}", c.coordinator.log());
+            bail!("{e}\n--- coordinator log ---\n{}", self.coordinator.log());
         }
-        if !c.coordinator.is_running() {
-            bail!("the coordinator exited\n{}", c.coordinator.log());
+        if !self.coordinator.is_running() {
+            bail!("the coordinator exited\n{}", self.coordinator.log());
         }
-        Ok(c)
+        Ok(())
     }
 
     pub fn url(&self) -> String {
@@ -425,4 +460,28 @@ impl Cluster {
         }
         out
     }
+}
+
+/// `coordinator serve` on these addresses with its data under `dir`.
+fn coordinator_args(
+    grpc: SocketAddr,
+    http: SocketAddr,
+    dir: &Path,
+    heartbeat_timeout: &str,
+) -> Vec<String> {
+    let args: Vec<String> = [
+        "serve",
+        "--grpc-addr",
+        &grpc.to_string(),
+        "--http-addr",
+        &http.to_string(),
+        "--data-dir",
+        &dir.join("data").display().to_string(),
+        "--heartbeat-timeout",
+        heartbeat_timeout,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args
 }

@@ -68,6 +68,20 @@ impl SledStore {
         Ok(())
     }
 
+    /// Write and make it durable before answering: a record the coordinator acknowledged survives a
+    /// SIGKILL or power loss (sled alone only flushes every 500 ms). Jobs, metric points, evaluations and
+    /// checkpoint records are written a few times per training step at most, so the fsync is cheap;
+    /// worker records (rewritten on heartbeats, rebuilt when workers re-register) are not flushed.
+    fn put_durable<T: Serialize>(
+        &self,
+        tree: &sled::Tree,
+        key: &str,
+        value: &T,
+    ) -> Result<(), StoreError> {
+        Self::put(tree, key, value)?;
+        self.db.flush().map(|_| ()).map_err(backend("flush"))
+    }
+
     fn get<T: DeserializeOwned>(tree: &sled::Tree, key: &str) -> Result<Option<T>, StoreError> {
         match tree.get(key).map_err(backend("read"))? {
             None => Ok(None),
@@ -100,10 +114,10 @@ fn point_key(job_id: &str, branch: &str, rest: &str) -> String {
 impl Store for SledStore {
     fn next_id(&self) -> Result<u64, StoreError> {
         // sled's generate_id is monotonic across restarts; start at 1 so ids read naturally.
-        self.db
-            .generate_id()
-            .map(|id| id + 1)
-            .map_err(backend("generate id"))
+        let id = self.db.generate_id().map_err(backend("generate id"))?;
+        // Durable before it is handed out: an id is never given twice across a crash.
+        self.db.flush().map_err(backend("flush"))?;
+        Ok(id + 1)
     }
 
     fn check(&self) -> Result<(), StoreError> {
@@ -119,7 +133,7 @@ impl Store for SledStore {
     }
 
     fn put_job(&self, job: &JobRecord) -> Result<(), StoreError> {
-        Self::put(&self.jobs, &job.id, job)
+        self.put_durable(&self.jobs, &job.id, job)
     }
 
     fn job(&self, id: &str) -> Result<Option<JobRecord>, StoreError> {
@@ -144,7 +158,7 @@ impl Store for SledStore {
             point.branch.as_str(),
             &format!("{:020}", point.step),
         );
-        Self::put(&self.metrics, &key, point)
+        self.put_durable(&self.metrics, &key, point)
     }
 
     fn metrics(&self, job_id: &str) -> Result<Vec<MetricRecord>, StoreError> {
@@ -157,7 +171,7 @@ impl Store for SledStore {
             eval.branch.as_str(),
             &format!("{}/{:020}", eval.split.as_str(), eval.step),
         );
-        Self::put(&self.evals, &key, eval)
+        self.put_durable(&self.evals, &key, eval)
     }
 
     fn evals(&self, job_id: &str) -> Result<Vec<EvalRecord>, StoreError> {
@@ -173,6 +187,7 @@ impl Store for SledStore {
             .checkpoints
             .insert(record.id.as_str(), bytes)
             .map_err(backend("write checkpoint"))?;
+        self.db.flush().map_err(backend("flush"))?;
         old.map(|v| decode(record.id.as_bytes(), &v)).transpose()
     }
 
