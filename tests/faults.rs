@@ -44,8 +44,16 @@ fn a_coordinator_killed_mid_job_restarts_with_everything_and_workers_reconnect()
             "metric point {} of branch {} lost; before {:?} after {:?}",
             m.step,
             m.branch,
-            before.metrics.iter().map(|m| (m.branch, m.step)).collect::<Vec<_>>(),
-            history.metrics.iter().map(|m| (m.branch, m.step)).collect::<Vec<_>>()
+            before
+                .metrics
+                .iter()
+                .map(|m| (m.branch, m.step))
+                .collect::<Vec<_>>(),
+            history
+                .metrics
+                .iter()
+                .map(|m| (m.branch, m.step))
+                .collect::<Vec<_>>()
         );
     }
     for ck in &before_status.checkpoints {

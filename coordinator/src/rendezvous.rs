@@ -237,6 +237,9 @@ impl Rendezvous {
                     return self.complete(first, branch, maps);
                 }
                 None => {
+                    // A first arrival that is malformed on its own is refused now rather than after
+                    // its peer's wait; a second arrival is checked in `complete`, which answers both.
+                    maps.check().map_err(invalid)?;
                     let ticket = self
                         .tickets
                         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
