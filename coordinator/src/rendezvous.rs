@@ -435,12 +435,9 @@ mod tests {
         let mut ls = nan.log_sigma.to_vec();
         ls[4..6].copy_from_slice(&half::f16::NAN.to_le_bytes());
         nan.log_sigma = ls.into();
-        let first = tokio::spawn(async move { rv2.exchange(key(2), Branch::Sup, nan, LONG).await });
-        while rv.waiting() == 0 {
-            tokio::task::yield_now().await;
-        }
+        // A malformed first arrival is refused at once and leaves no slot behind.
         let err = rv
-            .exchange(key(2), Branch::Unsup, maps(2, &["a"], 2.0), LONG)
+            .exchange(key(2), Branch::Sup, nan.clone(), LONG)
             .await
             .unwrap_err();
         assert!(
@@ -454,7 +451,31 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("index 2"), "{err}");
-        assert!(first.await.unwrap().is_err());
+        assert_eq!(rv.waiting(), 0);
+        // A malformed second arrival fails both sides with the same error.
+        let first = tokio::spawn(async move {
+            rv2.exchange(key(2), Branch::Unsup, maps(2, &["a"], 2.0), LONG)
+                .await
+        });
+        while rv.waiting() == 0 {
+            tokio::task::yield_now().await;
+        }
+        let err = rv
+            .exchange(key(2), Branch::Sup, nan, LONG)
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ExchangeError::Invalid {
+                    branch: Branch::Sup,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let theirs = first.await.unwrap().unwrap_err();
+        assert_eq!(theirs.to_string(), err.to_string());
 
         let mut short = maps(5, &["a"], 2.0);
         short.depth = short.depth.slice(2..);
