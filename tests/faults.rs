@@ -131,14 +131,15 @@ fn a_hung_worker_pauses_the_job_until_a_replacement_resumes_it() {
 fn a_corrupted_checkpoint_is_reported_and_the_previous_pair_is_used() {
     const STEPS: u64 = 12;
     let mut cluster = Cluster::start("2s").unwrap();
-    cluster.add_worker("sup").unwrap();
-    let unsup = cluster.add_worker("unsup").unwrap();
+    // This time the sup worker is the one that dies (the other tests kill or freeze the unsup one).
+    let sup = cluster.add_worker("sup").unwrap();
+    cluster.add_worker("unsup").unwrap();
     let id = cluster.submit(&tiny_spec("e2e-corrupt", STEPS, 2)).unwrap();
     wait_for("two checkpoint pairs", LONG, || {
         pair_step(&cluster, &id).filter(|&s| s >= 4)
     })
     .unwrap();
-    cluster.workers[unsup].0.kill();
+    cluster.workers[sup].0.kill();
     let paused = cluster
         .wait_state(&id, &[pb::JobState::Paused], Duration::from_secs(60))
         .unwrap();
@@ -154,7 +155,7 @@ fn a_corrupted_checkpoint_is_reported_and_the_previous_pair_is_used() {
     bytes[mid] ^= 0xff;
     std::fs::write(&blob, &bytes).unwrap();
 
-    cluster.add_worker("unsup").unwrap();
+    cluster.add_worker("sup").unwrap();
     let done = cluster
         .wait_state(&id, &[pb::JobState::Succeeded], LONG)
         .unwrap();
