@@ -2,6 +2,7 @@
 //! (up to the job's timeout) for the second; the pair is checked (same step, sample ids and shape, f16, finite
 //! values, positive depth) and each side gets the other's maps, or both get the same error.
 
+use crate::histogram::Histogram;
 use bytes::Bytes;
 use common::spec::Branch;
 use std::collections::HashMap;
@@ -171,10 +172,22 @@ struct Waiting {
 }
 
 /// Pending first arrivals by (job, run, step).
-#[derive(Default)]
 pub struct Rendezvous {
     slots: Mutex<HashMap<SlotKey, Waiting>>,
     tickets: std::sync::atomic::AtomicU64,
+    /// How long each successful arrival waited for its answer (seconds): the first arrival waits for the
+    /// peer, the second is answered at once. Exposed on `/metrics`.
+    pub latency: Histogram,
+}
+
+impl Default for Rendezvous {
+    fn default() -> Rendezvous {
+        Rendezvous {
+            slots: Mutex::default(),
+            tickets: Default::default(),
+            latency: Histogram::for_exchange_seconds(),
+        }
+    }
 }
 
 /// Removes a first arrival's slot when its caller stops waiting (timeout, or the client went away).
@@ -201,8 +214,24 @@ impl Rendezvous {
         Rendezvous::default()
     }
 
-    /// Hand in `maps` of `branch` and wait for the other branch's.
+    /// Hand in `maps` of `branch` and wait for the other branch's. Successful waits are observed into
+    /// [`Rendezvous::latency`].
     pub async fn exchange(
+        &self,
+        key: SlotKey,
+        branch: Branch,
+        maps: Maps,
+        timeout: Duration,
+    ) -> Result<Exchanged, ExchangeError> {
+        let arrived = std::time::Instant::now();
+        let result = self.meet(key, branch, maps, timeout).await;
+        if result.is_ok() {
+            self.latency.observe_duration(arrived.elapsed());
+        }
+        result
+    }
+
+    async fn meet(
         &self,
         key: SlotKey,
         branch: Branch,
@@ -399,6 +428,8 @@ mod tests {
         // exactly one side counts the exchange
         assert!(second.completed_here && !first.completed_here);
         assert_eq!(rv.waiting(), 0);
+        // both arrivals' waits are in the latency histogram
+        assert_eq!(rv.latency.snapshot().count, 2);
     }
 
     #[tokio::test]
@@ -491,6 +522,7 @@ mod tests {
             "{err}"
         );
         assert_eq!(rv.waiting(), 0);
+        assert_eq!(rv.latency.snapshot().count, 0, "a timeout is not a latency");
     }
 
     #[tokio::test]
