@@ -1,4 +1,4 @@
-//! Job events for watchers (the WatchJob stream now, the dashboard's live updates later).
+//! Job events for watchers: the WatchJob stream and the dashboard's live updates.
 
 use crate::records::{CheckpointRecord, EvalRecord, MetricRecord};
 use std::sync::Arc;

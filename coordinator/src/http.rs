@@ -1,6 +1,7 @@
-//! The coordinator's HTTP side (axum): liveness and readiness probes now; the dashboard adds its routes to
-//! [`router`].
+//! The coordinator's HTTP side (axum): liveness and readiness probes, and the dashboard's pages, JSON API and
+//! Prometheus metrics ([`crate::dashboard`]).
 
+use crate::dashboard::Dashboard;
 use crate::state::Coordinator;
 use axum::extract::State;
 use axum::http::StatusCode;
@@ -9,11 +10,13 @@ use axum::Router;
 use std::sync::Arc;
 
 /// `GET /healthz`: the process answers. `GET /readyz`: the store is open and the gRPC server is serving.
-pub fn router(core: Arc<Coordinator>) -> Router {
+/// Everything else is the dashboard's.
+pub fn router(core: Arc<Coordinator>, dashboard: &Arc<Dashboard>) -> Router {
     Router::new()
         .route("/healthz", get(|| async { "ok\n" }))
         .route("/readyz", get(readyz))
         .with_state(core)
+        .merge(dashboard.router())
 }
 
 async fn readyz(State(core): State<Arc<Coordinator>>) -> (StatusCode, String) {

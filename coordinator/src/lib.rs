@@ -3,16 +3,18 @@
 //!
 //! `state::Coordinator` is the shared state; `jobs`, `workers`, `exchange`, `checkpoints` and `scheduler`
 //! hold its operations; `job_service` and `worker_service` translate gRPC to them; `http` serves the probes
-//! (and, later, the dashboard).
+//! and the dashboard (`dashboard/`).
 
 pub mod bench_exchange;
 pub mod blobs;
 pub mod checkpoints;
 pub mod client_commands;
+pub mod dashboard;
 pub mod demo;
 pub mod error;
 pub mod events;
 pub mod exchange;
+pub mod histogram;
 pub mod http;
 pub mod job_service;
 pub mod jobs;

@@ -1,6 +1,7 @@
 //! `coordinator serve`: the gRPC services (job, worker, reflection), the HTTP endpoints and the scheduler's
 //! clock over one shared [`Coordinator`], until SIGINT or SIGTERM.
 
+use crate::dashboard::Dashboard;
 use crate::http;
 use crate::job_service::JobApi;
 use crate::state::{Config, Coordinator};
@@ -115,7 +116,9 @@ pub async fn start(
         r.context("the gRPC server failed")
     }));
 
-    let app = http::router(core.clone());
+    let (dashboard, dashboard_feed) = Dashboard::start(core.clone(), stop_rx.clone());
+    tasks.push(dashboard_feed);
+    let app = http::router(core.clone(), &dashboard);
     let http_stop = stop_rx.clone();
     tasks.push(tokio::spawn(async move {
         axum::serve(http_listener, app)

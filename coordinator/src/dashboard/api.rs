@@ -1,0 +1,207 @@
+//! The dashboard's JSON API: everything the pages show, under `/api/`.
+//!
+//! - `GET /api/overview`: `{jobs, workers, now_ms}` (the overview page)
+//! - `GET /api/jobs`, `GET /api/jobs/{id}`: job summaries; one job with its spec, runs and checkpoints
+//! - `GET /api/jobs/{id}/metrics`, `/evals`: every reported training point and evaluation
+//! - `GET /api/jobs/{id}/samples`: the latest sample row and the gallery over training, with image URLs
+//! - `GET /api/jobs/{id}/samples/{step}/{image}.png`: one picture of a row
+//! - `GET /api/workers`: workers with branch, state, last heartbeat and speed
+//! - `GET /api/compare?jobs=a,b&branch=final|sup|unsup`: one row of final metrics per job, best marked
+
+use super::api_error::ApiError;
+use super::compare::{self, BranchChoice, Comparison};
+use super::sample_row::{ImageKind, SampleRow};
+use super::views::{self, JobDetail, JobSummary, WorkerSummary};
+use super::Dashboard;
+use crate::records::{now_ms, EvalRecord, JobRecord, MetricRecord};
+use axum::extract::{Path, Query, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+type Dash = State<Arc<Dashboard>>;
+
+#[derive(Serialize)]
+pub struct Overview {
+    pub jobs: Vec<JobSummary>,
+    pub workers: Vec<WorkerSummary>,
+    pub now_ms: i64,
+}
+
+/// One picture of a row, as the page loads it.
+#[derive(Clone, Debug, Serialize)]
+pub struct ImageMeta {
+    pub kind: ImageKind,
+    pub url: String,
+    pub width: u32,
+    pub height: u32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RowMeta {
+    pub step: u64,
+    pub generation: u64,
+    pub sample_id: String,
+    pub at_ms: i64,
+    pub images: Vec<ImageMeta>,
+}
+
+/// A job's sample rows: the newest, and those kept over training (oldest first).
+#[derive(Clone, Debug, Serialize)]
+pub struct SamplesView {
+    pub latest: Option<RowMeta>,
+    pub gallery: Vec<RowMeta>,
+}
+
+fn row_meta(job_id: &str, row: &SampleRow) -> RowMeta {
+    RowMeta {
+        step: row.step,
+        generation: row.generation,
+        sample_id: row.sample_id.clone(),
+        at_ms: row.at_ms,
+        images: row
+            .images
+            .iter()
+            .map(|(kind, p)| ImageMeta {
+                kind: *kind,
+                // The run's generation in the query: a resumed run's picture of the same step is a new URL.
+                url: format!(
+                    "/api/jobs/{job_id}/samples/{}/{}.png?g={}",
+                    row.step,
+                    kind.as_str(),
+                    row.generation
+                ),
+                width: p.width,
+                height: p.height,
+            })
+            .collect(),
+    }
+}
+
+pub fn samples_view(dash: &Dashboard, job_id: &str) -> SamplesView {
+    match dash.galleries.get(job_id) {
+        Some(g) => SamplesView {
+            latest: g.latest().map(|r| row_meta(job_id, r)),
+            gallery: g.rows().iter().map(|r| row_meta(job_id, r)).collect(),
+        },
+        None => SamplesView {
+            latest: None,
+            gallery: vec![],
+        },
+    }
+}
+
+pub async fn overview(State(dash): Dash) -> Result<Json<Overview>, ApiError> {
+    Ok(Json(Overview {
+        jobs: views::job_summaries(&dash.core, &dash.progress)?,
+        workers: views::worker_summaries(&dash.core, &dash.progress),
+        now_ms: now_ms(),
+    }))
+}
+
+pub async fn jobs(State(dash): Dash) -> Result<Json<Vec<JobSummary>>, ApiError> {
+    Ok(Json(views::job_summaries(&dash.core, &dash.progress)?))
+}
+
+pub async fn job(State(dash): Dash, Path(id): Path<String>) -> Result<Json<JobDetail>, ApiError> {
+    Ok(Json(views::job_detail(&dash.core, &dash.progress, &id)?))
+}
+
+pub async fn metrics(
+    State(dash): Dash,
+    Path(id): Path<String>,
+) -> Result<Json<Vec<MetricRecord>>, ApiError> {
+    Ok(Json(dash.core.history(&id)?.0))
+}
+
+pub async fn evals(
+    State(dash): Dash,
+    Path(id): Path<String>,
+) -> Result<Json<Vec<EvalRecord>>, ApiError> {
+    Ok(Json(dash.core.history(&id)?.1))
+}
+
+pub async fn samples(
+    State(dash): Dash,
+    Path(id): Path<String>,
+) -> Result<Json<SamplesView>, ApiError> {
+    dash.core.registry().job(&id)?;
+    Ok(Json(samples_view(&dash, &id)))
+}
+
+pub async fn sample_image(
+    State(dash): Dash,
+    Path((id, step, file)): Path<(String, u64, String)>,
+) -> Result<Response, ApiError> {
+    let kind = file
+        .strip_suffix(".png")
+        .and_then(ImageKind::parse)
+        .ok_or_else(|| {
+            ApiError::not_found(format!(
+                "no picture '{file}': rows have input.png, sup_depth.png, sup_sigma.png, unsup_depth.png and unsup_sigma.png"
+            ))
+        })?;
+    let gallery = dash.galleries.get(&id).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "job '{id}' has no sample rows in this coordinator's memory"
+        ))
+    })?;
+    let row = gallery.row(step).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "job '{id}' keeps no sample row of step {step} (see /api/jobs/{id}/samples for the rows kept)"
+        ))
+    })?;
+    let picture = row.image(kind).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "the row of step {step} of job '{id}' has no {} picture",
+            kind.as_str()
+        ))
+    })?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "public, max-age=86400"),
+        ],
+        picture.png.clone(),
+    )
+        .into_response())
+}
+
+pub async fn workers(State(dash): Dash) -> Json<Vec<WorkerSummary>> {
+    Json(views::worker_summaries(&dash.core, &dash.progress))
+}
+
+#[derive(Deserialize)]
+pub struct CompareQuery {
+    /// Comma-separated job ids; none = every job.
+    #[serde(default)]
+    pub jobs: String,
+    #[serde(default)]
+    pub branch: String,
+}
+
+pub async fn compare(
+    State(dash): Dash,
+    Query(q): Query<CompareQuery>,
+) -> Result<Json<Comparison>, ApiError> {
+    let choice: BranchChoice = q.branch.parse().map_err(ApiError::bad_request)?;
+    let records: Vec<JobRecord> = {
+        let reg = dash.core.registry();
+        let ids: Vec<&str> = q
+            .jobs
+            .split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .collect();
+        if ids.is_empty() {
+            reg.jobs.values().cloned().collect()
+        } else {
+            ids.iter()
+                .map(|id| reg.job(id).cloned())
+                .collect::<Result<_, _>>()?
+        }
+    };
+    Ok(Json(compare::compare(&records, choice)))
+}

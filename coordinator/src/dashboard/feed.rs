@@ -1,0 +1,66 @@
+//! The dashboard's background task: it follows the coordinator's events, keeps the progress tracker current
+//! and renders a sample row whenever a branch's report completes a newer step's pictures.
+
+use super::sample_row;
+use super::Dashboard;
+use crate::events::Event;
+use crate::records::MetricRecord;
+use anyhow::Context;
+use std::sync::Arc;
+use tokio::sync::{broadcast, watch};
+
+/// Run until the coordinator stops.
+pub async fn run(
+    dash: Arc<Dashboard>,
+    mut events: broadcast::Receiver<Arc<Event>>,
+    mut stop: watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    loop {
+        let ev = tokio::select! {
+            ev = events.recv() => match ev {
+                Ok(ev) => ev,
+                Err(broadcast::error::RecvError::Lagged(n)) => {
+                    tracing::debug!(missed = n, "the dashboard feed lagged behind the events");
+                    continue;
+                }
+                Err(broadcast::error::RecvError::Closed) => return Ok(()),
+            },
+            _ = stop.wait_for(|s| *s) => return Ok(()),
+        };
+        if let Event::Metrics(m) = &*ev {
+            dash.progress.observe(m);
+            if let Err(e) = render_row(&dash, m).await {
+                tracing::warn!(job = %m.job_id, step = m.step, "no sample row: {e:#}");
+            }
+        }
+    }
+}
+
+/// Render the newest complete row of `m`'s job if it is newer than the job's latest row.
+async fn render_row(dash: &Dashboard, m: &MetricRecord) -> anyhow::Result<()> {
+    let (branches, steps_total) = {
+        let reg = dash.core.registry();
+        match reg.job(&m.job_id) {
+            Ok(job) => (job.branches(), job.steps_total),
+            Err(_) => return Ok(()),
+        }
+    };
+    let Some(source) = sample_row::assemble(&dash.core.live, &m.job_id, branches) else {
+        return Ok(());
+    };
+    if dash
+        .galleries
+        .latest_key(&m.job_id)
+        .is_some_and(|latest| (m.generation, source.step) <= latest)
+    {
+        return Ok(());
+    }
+    let (generation, at_ms) = (m.generation, m.at_ms);
+    let row = tokio::task::spawn_blocking(move || source.render(generation, at_ms))
+        .await
+        .context("the rendering task panicked")??;
+    dash.galleries.offer(&m.job_id, steps_total, row);
+    // Nobody listening is fine.
+    let _ = dash.rows.send(m.job_id.clone());
+    Ok(())
+}

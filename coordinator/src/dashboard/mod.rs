@@ -1,0 +1,111 @@
+//! The dashboard: a live view of training for researchers, served by the coordinator's HTTP server.
+//!
+//! Pages (`pages.rs`, assets in `coordinator/assets/`): the overview of jobs and workers, a job's loss curves,
+//! validation metrics, latest sample row and gallery over training, and the comparison of several jobs. The
+//! pages read the JSON API (`api.rs`) and follow a job live through server-sent events (`sse.rs`); `/metrics`
+//! is the Prometheus text (`metrics.rs`). The pictures are made from what the coordinator already receives
+//! (`sample_row.rs`, `images.rs`) by a background task (`feed.rs`) and kept in memory (`gallery.rs`).
+//!
+//! Every page is read-only: there is no cancel button (cancelling needs the service token of issue #7).
+
+pub mod api;
+pub mod api_error;
+pub mod compare;
+pub mod exposition;
+pub mod feed;
+pub mod gallery;
+pub mod images;
+pub mod metrics;
+pub mod pages;
+pub mod progress;
+pub mod sample_row;
+pub mod sse;
+pub mod views;
+
+use crate::state::Coordinator;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use gallery::Galleries;
+use progress::ProgressTracker;
+use std::sync::Arc;
+use tokio::sync::{broadcast, watch};
+use tokio::task::JoinHandle;
+
+pub struct Dashboard {
+    pub core: Arc<Coordinator>,
+    pub progress: ProgressTracker,
+    pub galleries: Galleries,
+    /// Ids of jobs whose sample rows changed.
+    rows: broadcast::Sender<String>,
+    /// Set when the coordinator stops: live streams end.
+    stop: watch::Receiver<bool>,
+}
+
+impl Dashboard {
+    /// The dashboard over `core`, with its background task (which ends when `stop` turns true). The progress
+    /// tracker starts from the metrics the store holds, so speeds and latest losses survive a restart.
+    pub fn start(
+        core: Arc<Coordinator>,
+        stop: watch::Receiver<bool>,
+    ) -> (Arc<Dashboard>, JoinHandle<anyhow::Result<()>>) {
+        let events = core.events.subscribe();
+        let dash = Arc::new(Dashboard {
+            core,
+            progress: ProgressTracker::default(),
+            galleries: Galleries::default(),
+            rows: broadcast::channel(256).0,
+            stop: stop.clone(),
+        });
+        dash.seed_progress();
+        let task = tokio::spawn(feed::run(dash.clone(), events, stop));
+        (dash, task)
+    }
+
+    fn seed_progress(&self) {
+        let ids: Vec<String> = self.core.registry().jobs.keys().cloned().collect();
+        for id in ids {
+            match self.core.store.metrics(&id) {
+                Ok(points) => {
+                    for m in &points {
+                        self.progress.observe(m);
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(job = %id, "dashboard: cannot read the job's metrics: {e}")
+                }
+            }
+        }
+    }
+
+    /// The dashboard's routes: pages, assets, `/api/...` and `/metrics`.
+    pub fn router(self: &Arc<Self>) -> Router {
+        Router::new()
+            .route("/", get(pages::overview))
+            .route("/jobs/{id}", get(pages::job))
+            .route("/compare", get(pages::compare))
+            .route("/assets/{name}", get(pages::asset))
+            .route("/api/overview", get(api::overview))
+            .route("/api/jobs", get(api::jobs))
+            .route("/api/jobs/{id}", get(api::job))
+            .route("/api/jobs/{id}/metrics", get(api::metrics))
+            .route("/api/jobs/{id}/evals", get(api::evals))
+            .route("/api/jobs/{id}/samples", get(api::samples))
+            .route(
+                "/api/jobs/{id}/samples/{step}/{file}",
+                get(api::sample_image),
+            )
+            .route("/api/jobs/{id}/events", get(sse::job_events))
+            .route("/api/workers", get(api::workers))
+            .route("/api/compare", get(api::compare))
+            .route("/metrics", get(prometheus))
+            .with_state(self.clone())
+    }
+}
+
+async fn prometheus(State(dash): State<Arc<Dashboard>>) -> Result<Response, api_error::ApiError> {
+    let text = metrics::render(&dash.core, &dash.progress)?;
+    Ok(([(header::CONTENT_TYPE, exposition::CONTENT_TYPE)], text).into_response())
+}
