@@ -55,7 +55,7 @@ const MDD = {
       else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
       else e.setAttribute(k, v === true ? '' : v);
     }
-    for (const c of children.flat()) {
+    for (const c of children.flat(Infinity)) {
       if (c === null || c === undefined) continue;
       e.append(c instanceof Node ? c : document.createTextNode(String(c)));
     }
@@ -78,7 +78,7 @@ const MDD = {
 
   /** Replace a container's children. */
   fill(container, ...children) {
-    container.replaceChildren(...children.flat().filter((c) => c !== null && c !== undefined));
+    container.replaceChildren(...children.flat(Infinity).filter((c) => c !== null && c !== undefined));
   },
 
   /** Show that the page is (or is not) receiving live updates. */

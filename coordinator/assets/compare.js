@@ -20,12 +20,13 @@
     const head = el('tr', {}, el('th', {}, 'job'), el('th', {}, 'kind'), el('th', {}, 'state'), el('th', {}, 'branch'),
       el('th', {}, 'from'), c.columns.map(([k, lower]) => el('th', { class: 'num' }, `${k} ${lower ? '↓' : '↑'}`)));
     const rows = c.rows.map((r) => el('tr', {},
-      el('td', {}, el('a', { href: `/jobs/${encodeURIComponent(r.job_id)}` }, r.name), el('div', { class: 'muted mono' }, r.job_id)),
-      el('td', {}, r.kind),
-      el('td', {}, MDD.badge(r.state)),
-      el('td', {}, r.branch ? MDD.branch(r.branch) : el('span', { class: 'muted' }, 'not trained')),
-      el('td', {}, r.split ? `${r.split} @${r.step}` : '—'),
-      c.columns.map(([k]) => el('td', { class: `num${r.best.includes(k) ? ' best' : ''}` }, num(r.metrics[k])))));
+      el('td', { 'data-label': 'job' }, el('span', {}, el('a', { href: `/jobs/${encodeURIComponent(r.job_id)}` }, r.name), el('div', { class: 'muted mono' }, r.job_id))),
+      el('td', { 'data-label': 'kind' }, r.kind),
+      el('td', { 'data-label': 'state' }, MDD.badge(r.state)),
+      el('td', { 'data-label': 'branch' }, r.branch ? MDD.branch(r.branch) : el('span', { class: 'muted' }, 'not trained')),
+      el('td', { 'data-label': 'from' }, r.split ? `${r.split} @${r.step}` : '—'),
+      c.columns.map(([k, lower]) => el('td', { class: `num${r.best.includes(k) ? ' best' : ''}`, 'data-label': `${k} ${lower ? '↓' : '↑'}` },
+        el('span', {}, num(r.metrics[k]), r.best.includes(k) ? el('span', { class: 'star' }, ' ★') : null)))));
     if (rows.length === 0) MDD.fill(t, el('tbody', {}, el('tr', {}, el('td', { class: 'empty' }, 'No jobs to compare.'))));
     else MDD.fill(t, el('thead', {}, head), el('tbody', {}, rows));
     return c.rows.some((r) => ['queued', 'running', 'paused'].includes(r.state));

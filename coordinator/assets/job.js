@@ -38,15 +38,15 @@
     samples: null,
   };
   // Read by the browser test and handy in the console.
-  const probe = { metricPoints: 0, evalPoints: 0, liveMetricEvents: 0, samplesStep: null, loaded: false };
+  const probe = { metricPoints: 0, pointsByBranch: {}, evalPoints: 0, liveMetricEvents: 0, samplesStep: null, loaded: false };
   window.mddDashboard = probe;
 
   const charts = { loss: new Map(), timing: new Map(), val: new Map() };
 
-  function chartIn(group, container, key, title, format) {
+  function chartIn(group, container, key, title, extra) {
     let c = charts[group].get(key);
     if (!c) {
-      c = new LineChart(document.getElementById(container), { title, key: `${group}:${key}`, format });
+      c = new LineChart(document.getElementById(container), { title, key: `${group}:${key}`, ...extra });
       charts[group].set(key, c);
     }
     return c;
@@ -85,12 +85,14 @@
       charts.loss.clear();
     }
     for (const t of ordered) {
-      chartIn('loss', 'loss-charts', t, TERM_LABELS[t] || t).setSeries(seriesOf(pts, (m) => m.losses[t]));
+      // The branches' losses are different quantities: an axis each where both have the term.
+      chartIn('loss', 'loss-charts', t, TERM_LABELS[t] || t, { dualAxis: true }).setSeries(seriesOf(pts, (m) => m.losses[t]));
     }
     chartIn('timing', 'timing-charts', 'lr', 'learning rate').setSeries(seriesOf(pts, (m) => m.lr));
     chartIn('timing', 'timing-charts', 'step', 'step time (s)').setSeries(seriesOf(pts, (m) => m.step_ms / 1000));
     chartIn('timing', 'timing-charts', 'exchange', 'exchange wait (s)').setSeries(seriesOf(pts, (m) => m.exchange_ms / 1000));
     probe.metricPoints = state.metrics.size;
+    probe.pointsByBranch = Object.fromEntries(Object.entries(pts).map(([b, v]) => [b, v.length]));
     document.body.dataset.metricPoints = String(state.metrics.size);
     const n = MDD.BRANCHES.map((b) => `${b} ${(pts[b] || []).length}`).join(', ');
     document.getElementById('points').textContent = `points: ${n}`;
@@ -179,7 +181,7 @@
     ];
     for (const b of s.branches) {
       const w = b.worker ? b.worker : 'no worker';
-      facts.push(fact(`${b.branch} branch`, `${b.step} steps${b.finished ? ' ✓' : ''} · ${w}`));
+      facts.push(fact(`${b.branch} branch`, `${b.step} step${b.step === 1 ? '' : 's'}${b.finished ? ' ✓' : ''} · ${w}`));
     }
     MDD.fill(document.getElementById('facts'), facts);
     document.getElementById('message').textContent = s.message || '';

@@ -145,7 +145,7 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let running = start(config, grpc_addr, http_addr).await?;
     println!(
-        "coordinator: gRPC on {}, HTTP on http://{}",
+        "coordinator: gRPC on {}, dashboard on http://{}/ (metrics on /metrics)",
         running.grpc_addr, running.http_addr
     );
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())

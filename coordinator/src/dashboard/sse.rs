@@ -124,3 +124,86 @@ async fn forward(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::serve;
+    use crate::state::Config;
+    use std::time::Duration;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::net::TcpStream;
+
+    /// Read from the stream until `text` has arrived.
+    async fn read_until(s: &mut TcpStream, got: &mut Vec<u8>, text: &str) {
+        let mut buf = [0u8; 4096];
+        while !String::from_utf8_lossy(got).contains(text) {
+            let n = tokio::time::timeout(Duration::from_secs(5), s.read(&mut buf))
+                .await
+                .unwrap_or_else(|_| panic!("no '{text}' in {}", String::from_utf8_lossy(got)))
+                .unwrap();
+            assert!(
+                n > 0,
+                "the stream ended early: {}",
+                String::from_utf8_lossy(got)
+            );
+            got.extend_from_slice(&buf[..n]);
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_job_stream_follows_its_status_and_ends_with_the_server() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = Config {
+            data_dir: dir.path().to_path_buf(),
+            data_roots: vec![],
+            heartbeat_timeout: Duration::from_secs(5),
+        };
+        let any = "127.0.0.1:0".parse().unwrap();
+        let running = serve::start(config, any, any).await.unwrap();
+        let id = running.core.submit("[schedule]\nsteps = 3\n").unwrap();
+        let mut s = TcpStream::connect(running.http_addr).await.unwrap();
+        let req = format!("GET /api/jobs/{id}/events HTTP/1.1\r\nHost: test\r\n\r\n");
+        s.write_all(req.as_bytes()).await.unwrap();
+        let mut got = Vec::new();
+        read_until(&mut s, &mut got, "\"state\":\"queued\"").await;
+        let text = String::from_utf8_lossy(&got).to_string();
+        assert!(text.contains("text/event-stream"), "{text}");
+        assert!(text.contains("event: status"), "{text}");
+
+        // A change of the job reaches the open stream.
+        running.core.cancel(&id).unwrap();
+        read_until(&mut s, &mut got, "\"state\":\"cancelled\"").await;
+
+        // Shutting down ends the stream instead of waiting for the browser to leave.
+        tokio::time::timeout(Duration::from_secs(10), running.shutdown())
+            .await
+            .expect("the shutdown waited on an open event stream")
+            .unwrap();
+        let mut rest = Vec::new();
+        tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut rest))
+            .await
+            .expect("the stream stayed open after the shutdown")
+            .unwrap();
+    }
+
+    #[tokio::test]
+    async fn an_unknown_job_has_no_stream() {
+        let dir = tempfile::tempdir().unwrap();
+        let config = Config {
+            data_dir: dir.path().to_path_buf(),
+            data_roots: vec![],
+            heartbeat_timeout: Duration::from_secs(5),
+        };
+        let any = "127.0.0.1:0".parse().unwrap();
+        let running = serve::start(config, any, any).await.unwrap();
+        let mut s = TcpStream::connect(running.http_addr).await.unwrap();
+        s.write_all(b"GET /api/jobs/job-404/events HTTP/1.0\r\n\r\n")
+            .await
+            .unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).await.unwrap();
+        assert!(out.starts_with("HTTP/1.0 404"), "{out}");
+        assert!(out.contains("no job 'job-404'"), "{out}");
+        running.shutdown().await.unwrap();
+    }
+}
