@@ -10,7 +10,9 @@ function niceTicks(lo, hi, count, minStep = 0) {
   const raw = span / Math.max(1, count);
   let mag = Math.pow(10, Math.floor(Math.log10(raw)));
   const norm = raw / mag;
-  let k = norm >= 5 ? 2 : norm >= 2 ? 1 : 0; // index into [1, 2, 5]
+  // The smallest of 1, 2, 5, 10 × mag that is at least the raw spacing; k indexes [1, 2, 5].
+  let k = norm <= 1 ? 0 : norm <= 2 ? 1 : norm <= 5 ? 2 : 0;
+  if (norm > 5) mag *= 10;
   const ticksAt = (step) => {
     const ticks = [];
     for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) {
@@ -33,7 +35,7 @@ function niceTicks(lo, hi, count, minStep = 0) {
 /** A tick label with as many decimals as the tick spacing needs. */
 function tickLabel(v, step) {
   const a = Math.abs(v);
-  if (a !== 0 && (a >= 1e5 || (a < 1e-3 && step < 1e-3))) return v.toExponential(1);
+  if (step < 1e-3 || a >= 1e5) return a === 0 ? '0' : v.toExponential(2);
   const decimals = Math.max(0, Math.min(6, -Math.floor(Math.log10(step) + 1e-9)));
   return v.toFixed(decimals);
 }
