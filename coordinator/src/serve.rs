@@ -2,6 +2,7 @@
 //! clock over one shared [`Coordinator`], until SIGINT or SIGTERM.
 
 use crate::auth::RequireToken;
+use crate::dashboard::Dashboard;
 use crate::http;
 use crate::job_service::JobApi;
 use crate::state::{Config, Coordinator};
@@ -121,7 +122,9 @@ pub async fn start(
         r.context("the gRPC server failed")
     }));
 
-    let app = http::router(core.clone());
+    let (dashboard, dashboard_feed) = Dashboard::start(core.clone(), stop_rx.clone());
+    tasks.push(dashboard_feed);
+    let app = http::router(core.clone(), &dashboard);
     let http_stop = stop_rx.clone();
     tasks.push(tokio::spawn(async move {
         axum::serve(http_listener, app)
@@ -149,7 +152,7 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let running = start(config, grpc_addr, http_addr, auth).await?;
     println!(
-        "coordinator: gRPC on {}, HTTP on http://{}",
+        "coordinator: gRPC on {}, dashboard on http://{}/ (metrics on /metrics)",
         running.grpc_addr, running.http_addr
     );
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
