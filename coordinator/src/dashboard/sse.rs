@@ -159,7 +159,9 @@ mod tests {
             heartbeat_timeout: Duration::from_secs(5),
         };
         let any = "127.0.0.1:0".parse().unwrap();
-        let running = serve::start(config, any, any).await.unwrap();
+        let running = serve::start(config, any, any, crate::auth::RequireToken::new(None))
+            .await
+            .unwrap();
         let id = running.core.submit("[schedule]\nsteps = 3\n").unwrap();
         let mut s = TcpStream::connect(running.http_addr).await.unwrap();
         let req = format!("GET /api/jobs/{id}/events HTTP/1.1\r\nHost: test\r\n\r\n");
@@ -195,7 +197,9 @@ mod tests {
             heartbeat_timeout: Duration::from_secs(5),
         };
         let any = "127.0.0.1:0".parse().unwrap();
-        let running = serve::start(config, any, any).await.unwrap();
+        let running = serve::start(config, any, any, crate::auth::RequireToken::new(None))
+            .await
+            .unwrap();
         let mut s = TcpStream::connect(running.http_addr).await.unwrap();
         s.write_all(b"GET /api/jobs/job-404/events HTTP/1.0\r\n\r\n")
             .await
