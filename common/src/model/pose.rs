@@ -2,18 +2,18 @@
 //! (squeeze 1×1, two 3×3, 1×1 to 6 values per frame, spatial mean, ×0.01).
 
 use candle_core::{Module, Result, Tensor, D};
-use candle_nn::{Conv2d, VarBuilder};
+use candle_nn::VarBuilder;
 
-use super::conv::conv2d;
+use super::conv::{conv2d, Conv};
 use super::resnet::{ResnetEncoder, ResnetEncoderConfig};
 use super::scaled_channels;
 
 #[derive(Clone, Debug)]
 pub struct PoseDecoder {
-    squeeze: Conv2d,
-    pose0: Conv2d,
-    pose1: Conv2d,
-    pose2: Conv2d,
+    squeeze: Conv,
+    pose0: Conv,
+    pose1: Conv,
+    pose2: Conv,
     frames: usize,
 }
 

@@ -1,11 +1,13 @@
 //! ResNet18 encoder in torchvision's layout and parameter names, returning Monodepth2's five feature maps.
 
 use candle_core::{Module, ModuleT, Result, Tensor};
-use candle_nn::{batch_norm, BatchNorm, BatchNormConfig, Conv2d, Conv2dConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
+use super::batch_norm::BatchNorm2d;
+use super::conv::Conv;
 use super::scaled_channels;
 use crate::init::kaiming_fan_out;
-use crate::ops::max_pool3x3_s2;
+use crate::ops::{max_pool3x3_s2, ConvSpec};
 
 /// Shape of the encoder.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,40 +34,23 @@ fn conv_no_bias(
     stride: usize,
     padding: usize,
     vb: VarBuilder,
-) -> Result<Conv2d> {
+) -> Result<Conv> {
     let w = vb.get_with_hints((c_out, c_in, k, k), "weight", kaiming_fan_out())?;
-    Ok(Conv2d::new(
-        w,
-        None,
-        Conv2dConfig {
-            padding,
-            stride,
-            ..Default::default()
-        },
-    ))
+    Ok(Conv::new(w, None, ConvSpec::zeros(stride, padding)))
 }
 
-fn bn(c: usize, vb: VarBuilder) -> Result<BatchNorm> {
-    batch_norm(
-        c,
-        BatchNormConfig {
-            eps: 1e-5,
-            remove_mean: true,
-            affine: true,
-            momentum: 0.1,
-        },
-        vb,
-    )
+fn bn(c: usize, vb: VarBuilder) -> Result<BatchNorm2d> {
+    BatchNorm2d::new(c, vb)
 }
 
-/// torchvision's BasicBlock: two 3×3 convs with BatchNorm, and a 1×1 downsample on the skip when needed.
+/// torchvision's BasicBlock: two 3×3 convs with BatchNorm2d, and a 1×1 downsample on the skip when needed.
 #[derive(Clone, Debug)]
 pub struct BasicBlock {
-    conv1: Conv2d,
-    bn1: BatchNorm,
-    conv2: Conv2d,
-    bn2: BatchNorm,
-    downsample: Option<(Conv2d, BatchNorm)>,
+    conv1: Conv,
+    bn1: BatchNorm2d,
+    conv2: Conv,
+    bn2: BatchNorm2d,
+    downsample: Option<(Conv, BatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -90,10 +75,10 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = self.conv1.forward(x)?.apply_t(&self.bn1, train)?.relu()?;
-        let y = self.conv2.forward(&y)?.apply_t(&self.bn2, train)?;
+        let y = self.bn1.forward_t(&self.conv1.forward(x)?, train, true)?;
+        let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train, false)?;
         let skip = match &self.downsample {
-            Some((c, b)) => c.forward(x)?.apply_t(b, train)?,
+            Some((c, b)) => b.forward_t(&c.forward(x)?, train, false)?,
             None => x.clone(),
         };
         (y + skip)?.relu()
@@ -103,8 +88,8 @@ impl ModuleT for BasicBlock {
 /// ResNet18 without its classifier. `forward_t` returns [f0 (H/2), f1 (H/4), f2 (H/8), f3 (H/16), f4 (H/32)].
 #[derive(Clone, Debug)]
 pub struct ResnetEncoder {
-    conv1: Conv2d,
-    bn1: BatchNorm,
+    conv1: Conv,
+    bn1: BatchNorm2d,
     layers: Vec<Vec<BasicBlock>>,
     num_ch: [usize; 5],
 }
@@ -144,7 +129,7 @@ impl ResnetEncoder {
     /// `x`: RGB in [0, 1], [B, 3·n, H, W]; normalised here as (x − 0.45)/0.225 like Monodepth2.
     pub fn features(&self, x: &Tensor, train: bool) -> Result<Vec<Tensor>> {
         let x = ((x - 0.45)? / 0.225)?;
-        let f0 = self.conv1.forward(&x)?.apply_t(&self.bn1, train)?.relu()?;
+        let f0 = self.bn1.forward_t(&self.conv1.forward(&x)?, train, true)?;
         let mut feats = vec![f0];
         let mut y = max_pool3x3_s2(&feats[0])?;
         for layer in &self.layers {

@@ -24,6 +24,8 @@ pub(crate) trait Real:
     /// `floor(self)` as an index for `self >= 0` (a truncating cast, which unlike `floor` needs
     /// no libm call); NaN gives 0 (Rust's saturating float-to-int cast).
     fn floor_index_nonneg(self) -> isize;
+    /// `exp(self) − 1`, accurate near 0.
+    fn exp_m1(self) -> Self;
 }
 
 impl Real for f32 {
@@ -35,6 +37,9 @@ impl Real for f32 {
     fn floor_index_nonneg(self) -> isize {
         self as isize
     }
+    fn exp_m1(self) -> Self {
+        self.exp_m1()
+    }
 }
 
 impl Real for f64 {
@@ -45,6 +50,9 @@ impl Real for f64 {
     }
     fn floor_index_nonneg(self) -> isize {
         self as isize
+    }
+    fn exp_m1(self) -> Self {
+        self.exp_m1()
     }
 }
 

@@ -7,6 +7,11 @@
 //!   warping of the photometric loss), a custom op with a hand-written CPU forward and backward,
 //!   and [`sample_bilinear_composite`], the same function built from candle ops (test oracle and
 //!   fallback on non-CPU devices).
+//! * [`conv2d`]: the networks' convolution (zero or reflection padding, bias, fused ELU), a
+//!   custom op with im2col + GEMM kernels on the CPU and [`conv2d_composite`] (candle's
+//!   `conv2d`) as its oracle and fallback.
+//! * [`batch_norm_train`] / [`batch_norm_eval`]: `BatchNorm2d` (optionally fused with ReLU), a
+//!   custom op with a hand-written backward on the CPU, [`batch_norm_train_composite`] as oracle.
 //! * [`reflect_pad2d`]: PyTorch `ReflectionPad2d`.
 //! * [`box_filter3x3`]: the 3×3 stride-1 mean without padding (`AvgPool2d(3, 1)`), and
 //!   [`reflect_mean3x3`], SSIM's local mean (reflection pad by 1, then the 3×3 mean) fused into a
@@ -17,9 +22,14 @@
 //!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
 //!   fallback.
 
+mod batch_norm;
+mod batch_norm_cpu;
 mod box_filter;
+mod conv2d;
+mod conv2d_cpu;
 mod cpu_kernel;
 mod error;
+mod gemm;
 mod grid_sample;
 mod grid_sample_composite;
 mod grid_sample_cpu;
@@ -30,7 +40,12 @@ mod reflect_mean_cpu;
 mod reflect_pad;
 mod resize;
 
+pub use batch_norm::{
+    batch_norm_eval, batch_norm_eval_composite, batch_norm_train, batch_norm_train_composite,
+    BatchStats,
+};
 pub use box_filter::box_filter3x3;
+pub use conv2d::{conv2d, conv2d_composite, ConvSpec, Padding};
 pub use error::OpsError;
 pub use grid_sample::{sample_bilinear, sample_bilinear_custom};
 pub use grid_sample_composite::sample_bilinear_composite;

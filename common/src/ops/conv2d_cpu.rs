@@ -1,0 +1,419 @@
+//! CPU kernels of the 2-D convolution: im2col + GEMM forward (bias and ELU fused), and the
+//! backward pass as GEMMs: the weight gradient `dW = Σ_b dY_b · col_bᵀ` and the input gradient
+//! `dX = col2im(Wᵀ · dY_b)`, the adjoint of im2col (no transposed convolution).
+//!
+//! Layouts are contiguous NCHW; the weight `[Co, Ci, kh, kw]` is the row-major `Co × K` matrix
+//! with `K = Ci·kh·kw`, and `col_b` the `K × P` matrix (`P = Ho·Wo`) whose row `(ci, ky, kx)`
+//! holds input pixel `(ci, oy·s + ky − p, ox·s + kx − p)` for every output pixel `(oy, ox)`.
+//! Padding reads zeros, or with `reflect` mirrors the index without repeating the border pixel
+//! (PyTorch `ReflectionPad2d`). A 1×1 stride-1 convolution without padding uses the input
+//! itself as `col_b`. The im2col buffer is reused between the calls of one thread.
+
+use super::cpu_kernel::Real;
+use super::gemm::{matmul, View};
+use rayon::prelude::*;
+use std::any::TypeId;
+use std::cell::RefCell;
+
+/// The sizes of one convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ConvGeometry {
+    pub b: usize,
+    pub ci: usize,
+    pub h: usize,
+    pub w: usize,
+    pub co: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub reflect: bool,
+}
+
+impl ConvGeometry {
+    pub fn ho(&self) -> usize {
+        (self.h + 2 * self.pad - self.kh) / self.stride + 1
+    }
+    pub fn wo(&self) -> usize {
+        (self.w + 2 * self.pad - self.kw) / self.stride + 1
+    }
+    fn k(&self) -> usize {
+        self.ci * self.kh * self.kw
+    }
+    fn p(&self) -> usize {
+        self.ho() * self.wo()
+    }
+    fn in_plane(&self) -> usize {
+        self.h * self.w
+    }
+    /// Whether `col_b` is the input itself.
+    fn is_pointwise(&self) -> bool {
+        self.kh == 1 && self.kw == 1 && self.stride == 1 && self.pad == 0
+    }
+}
+
+/// Source index of padded position `i − pad` along an axis of `n`, or `None` for a zero.
+#[inline]
+fn source_index(i: usize, pad: usize, n: usize, reflect: bool) -> Option<usize> {
+    let j = i as isize - pad as isize;
+    if j >= 0 && (j as usize) < n {
+        Some(j as usize)
+    } else if reflect {
+        // Reflection without repeating the border: −1 → 1, n → n − 2 (pad < n is checked).
+        let r = if j < 0 { -j } else { 2 * (n as isize - 1) - j };
+        Some(r as usize)
+    } else {
+        None
+    }
+}
+
+/// For each kernel offset along an axis, the source index of every output position.
+fn index_tables(
+    n_out: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    n: usize,
+    reflect: bool,
+) -> Vec<Vec<Option<usize>>> {
+    (0..k)
+        .map(|d| {
+            (0..n_out)
+                .map(|o| source_index(o * stride + d, pad, n, reflect))
+                .collect()
+        })
+        .collect()
+}
+
+/// The per-axis index tables of one geometry.
+struct Tables {
+    rows: Vec<Vec<Option<usize>>>,
+    cols: Vec<Vec<Option<usize>>>,
+    /// For stride 1, per kx: the output column range read without padding, `[lo, hi)`.
+    inner: Vec<(usize, usize)>,
+}
+
+impl Tables {
+    fn new(g: &ConvGeometry) -> Self {
+        let (ho, wo) = (g.ho(), g.wo());
+        let cols = index_tables(wo, g.kw, g.stride, g.pad, g.w, g.reflect);
+        let inner = cols
+            .iter()
+            .enumerate()
+            .map(|(kx, t)| {
+                if g.stride != 1 {
+                    return (0, 0);
+                }
+                let lo = g.pad.saturating_sub(kx).min(wo);
+                let hi = (g.w + g.pad).saturating_sub(kx).min(wo).max(lo);
+                debug_assert!(t[lo..hi].iter().all(|s| s.is_some()));
+                (lo, hi)
+            })
+            .collect();
+        Tables {
+            rows: index_tables(ho, g.kh, g.stride, g.pad, g.h, g.reflect),
+            cols,
+            inner,
+        }
+    }
+}
+
+/// im2col of one input plane into its `kh·kw` rows of `col_b`.
+fn im2col_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
+    let (wo, p) = (g.wo(), g.p());
+    for (r, row) in dst.chunks_exact_mut(p).enumerate() {
+        let (ky, kx) = (r / g.kw, r % g.kw);
+        let cols = &t.cols[kx];
+        let (lo, hi) = t.inner[kx];
+        for (out, iy) in row.chunks_exact_mut(wo).zip(&t.rows[ky]) {
+            let Some(iy) = *iy else {
+                out.fill(T::ZERO);
+                continue;
+            };
+            let line = &src[iy * g.w..(iy + 1) * g.w];
+            if hi > lo {
+                // Stride 1: a shifted copy, with the padded ends from the table.
+                let off = lo + kx - g.pad;
+                out[lo..hi].copy_from_slice(&line[off..off + (hi - lo)]);
+                for ox in (0..lo).chain(hi..wo) {
+                    out[ox] = cols[ox].map_or(T::ZERO, |ix| line[ix]);
+                }
+            } else {
+                for (o, ix) in out.iter_mut().zip(cols) {
+                    *o = ix.map_or(T::ZERO, |ix| line[ix]);
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col_plane`]: adds each of the plane's `kh·kw` rows of `dcol` back onto
+/// the input pixels they were read from.
+fn col2im_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
+    let (wo, p) = (g.wo(), g.p());
+    dst.fill(T::ZERO);
+    for (r, row) in src.chunks_exact(p).enumerate() {
+        let (ky, kx) = (r / g.kw, r % g.kw);
+        let cols = &t.cols[kx];
+        let (lo, hi) = t.inner[kx];
+        for (grad, iy) in row.chunks_exact(wo).zip(&t.rows[ky]) {
+            let Some(iy) = *iy else { continue };
+            let line = &mut dst[iy * g.w..(iy + 1) * g.w];
+            if hi > lo {
+                let off = lo + kx - g.pad;
+                for (d, &s) in line[off..off + (hi - lo)].iter_mut().zip(&grad[lo..hi]) {
+                    *d += s;
+                }
+                for ox in (0..lo).chain(hi..wo) {
+                    if let Some(ix) = cols[ox] {
+                        line[ix] += grad[ox];
+                    }
+                }
+            } else {
+                for (&s, ix) in grad.iter().zip(cols) {
+                    if let Some(ix) = *ix {
+                        line[ix] += s;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// im2col of batch element `x_b` into `col` (`K × P`), one rayon task per input channel.
+fn im2col<T: Real>(x_b: &[T], col: &mut [T], g: &ConvGeometry, t: &Tables) {
+    let rows = g.kh * g.kw * g.p();
+    col.par_chunks_mut(rows)
+        .zip(x_b.par_chunks(g.in_plane()))
+        .for_each(|(dst, src)| im2col_plane(src, dst, g, t));
+}
+
+thread_local! {
+    static COL_F32: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static COL_F64: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with this thread's reusable scratch buffer of `len` elements (contents undefined:
+/// every caller overwrites what it reads). Other float types get a fresh buffer.
+fn with_scratch<T: Real, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    fn run<U: Copy + Default, R>(
+        cell: &RefCell<Vec<U>>,
+        len: usize,
+        f: impl FnOnce(&mut [U]) -> R,
+    ) -> R {
+        let mut buf = cell.take();
+        if buf.len() < len {
+            buf = vec![U::default(); len];
+        }
+        let r = f(&mut buf[..len]);
+        cell.replace(buf);
+        r
+    }
+    let id = TypeId::of::<T>();
+    if id == TypeId::of::<f32>() {
+        COL_F32.with(|c| {
+            run(c, len, |b: &mut [f32]| {
+                // SAFETY: T is f32 (checked above), so the slice's type is unchanged.
+                let b = unsafe { &mut *(b as *mut [f32] as *mut [T]) };
+                f(b)
+            })
+        })
+    } else if id == TypeId::of::<f64>() {
+        COL_F64.with(|c| {
+            run(c, len, |b: &mut [f64]| {
+                // SAFETY: T is f64 (checked above).
+                let b = unsafe { &mut *(b as *mut [f64] as *mut [T]) };
+                f(b)
+            })
+        })
+    } else {
+        f(&mut vec![T::ZERO; len])
+    }
+}
+
+/// Runs `f(b, col_b)` for every batch element, with `col_b` built by im2col (or the input
+/// itself for a pointwise convolution).
+fn for_each_col<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
+    let in_b = g.ci * g.in_plane();
+    if g.is_pointwise() {
+        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
+            f(b, x_b);
+        }
+        return;
+    }
+    let t = Tables::new(g);
+    with_scratch(g.k() * g.p(), |col: &mut [T]| {
+        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
+            im2col(x_b, col, g, &t);
+            f(b, col);
+        }
+    });
+}
+
+/// Forward: `x` `[b, ci, h, w]`, `w` `[co, ci, kh, kw]`, optional bias `[co]`, to
+/// `[b, co, ho, wo]`; with `elu`, ELU(α = 1) of the result.
+pub(crate) fn forward<T: Real>(
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    g: &ConvGeometry,
+    elu: bool,
+) -> Vec<T> {
+    let (k, p) = (g.k(), g.p());
+    let mut out = vec![T::ZERO; g.b * g.co * p];
+    if p == 0 || g.co == 0 {
+        return out;
+    }
+    let w_mat = View::row_major(w, g.co, k);
+    for_each_col(x, g, |b, col| {
+        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+        if let Some(bias) = bias {
+            for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
+                plane.fill(v);
+            }
+        }
+        matmul(
+            out_b,
+            w_mat,
+            View::row_major(col, k, p),
+            bias.is_some(),
+            T::ONE,
+        );
+    });
+    if elu {
+        out.par_chunks_mut(1 << 14).for_each(|c| {
+            for v in c {
+                if *v <= T::ZERO {
+                    *v = v.exp_m1();
+                }
+            }
+        });
+    }
+    out
+}
+
+/// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:
+/// `dz = dy` where `y > 0`, `dy·(y + 1)` (= `dy·exp(z)`) elsewhere.
+pub(crate) fn grad_before_elu<T: Real>(grad: &[T], y: &[T]) -> Vec<T> {
+    let mut out = vec![T::ZERO; grad.len()];
+    out.par_chunks_mut(1 << 14)
+        .zip(grad.par_chunks(1 << 14).zip(y.par_chunks(1 << 14)))
+        .for_each(|(o, (g, y))| {
+            for ((o, &g), &y) in o.iter_mut().zip(g).zip(y) {
+                *o = if y > T::ZERO { g } else { g * (y + T::ONE) };
+            }
+        });
+    out
+}
+
+/// Bias gradient `[co]`: the output gradient summed over batch and pixels.
+pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    let p = g.p();
+    let mut out = vec![T::ZERO; g.co];
+    for grad_b in grad.chunks_exact(g.co * p) {
+        for (o, plane) in out.iter_mut().zip(grad_b.chunks_exact(p)) {
+            let mut s = T::ZERO;
+            for &v in plane {
+                s += v;
+            }
+            *o += s;
+        }
+    }
+    out
+}
+
+/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`.
+pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    let (k, p) = (g.k(), g.p());
+    let mut dw = vec![T::ZERO; g.co * k];
+    if p == 0 {
+        return dw;
+    }
+    for_each_col(x, g, |b, col| {
+        let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
+        matmul(
+            &mut dw,
+            View::row_major(dy_b, g.co, p),
+            View::row_major(col, k, p).t(),
+            b > 0,
+            T::ONE,
+        );
+    });
+    dw
+}
+
+/// Input gradient `[b, ci, h, w]` = `col2im(Wᵀ · dY_b)` per batch element.
+pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    let (k, p, in_b) = (g.k(), g.p(), g.ci * g.in_plane());
+    let mut dx = vec![T::ZERO; g.b * in_b];
+    if p == 0 {
+        return dx;
+    }
+    let wt = View::row_major(w, g.co, k).t();
+    if g.is_pointwise() {
+        for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
+            matmul(dx_b, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+        }
+        return dx;
+    }
+    let t = Tables::new(g);
+    with_scratch(k * p, |dcol: &mut [T]| {
+        for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
+            matmul(dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+            let rows = g.kh * g.kw * p;
+            dx_b.par_chunks_mut(g.in_plane())
+                .zip(dcol.par_chunks(rows))
+                .for_each(|(plane, src)| col2im_plane(src, plane, g, &t));
+        }
+    });
+    dx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn source_indices_zero_and_reflect() {
+        // n = 4, pad 2: padded positions 0..8 map to −2..6.
+        let zero: Vec<_> = (0..8).map(|i| source_index(i, 2, 4, false)).collect();
+        assert_eq!(
+            zero,
+            [None, None, Some(0), Some(1), Some(2), Some(3), None, None]
+        );
+        let refl: Vec<_> = (0..8)
+            .map(|i| source_index(i, 2, 4, true).unwrap())
+            .collect();
+        assert_eq!(refl, [2, 1, 0, 1, 2, 3, 2, 1]);
+    }
+
+    /// ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩ for strides 1 and 2, zero and reflection padding.
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col() {
+        for (stride, pad, reflect, k) in [(1, 1, true, 3), (2, 3, false, 7), (2, 1, false, 3)] {
+            let g = ConvGeometry {
+                b: 1,
+                ci: 1,
+                h: 5,
+                w: 6,
+                co: 1,
+                kh: k,
+                kw: k,
+                stride,
+                pad,
+                reflect,
+            };
+            let t = Tables::new(&g);
+            let x: Vec<f64> = (0..30).map(|i| (i as f64 * 0.3).sin()).collect();
+            let n = k * k * g.p();
+            let c: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).cos()).collect();
+            let mut col = vec![0.0; n];
+            im2col_plane(&x, &mut col, &g, &t);
+            let mut back = vec![0.0; 30];
+            col2im_plane(&c, &mut back, &g, &t);
+            let lhs: f64 = col.iter().zip(&c).map(|(a, b)| a * b).sum();
+            let rhs: f64 = x.iter().zip(&back).map(|(a, b)| a * b).sum();
+            assert!((lhs - rhs).abs() < 1e-10, "{stride} {pad} {reflect}");
+        }
+    }
+}
