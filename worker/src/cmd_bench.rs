@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{Tensor, Var};
 use common::data::{Dataset, Sample};
 use common::job::open_job_data;
 use common::ops::sample_bilinear;
@@ -16,9 +16,13 @@ pub struct BenchArgs {
     /// Timed repetitions per measurement (after one warm-up); the median is printed.
     #[arg(long, default_value_t = 3)]
     pub iters: usize,
-    /// Which configurations: `all`, `full` (640x192 b4), `full-b1`, `small`, `sampler`.
+    /// Which configurations: `all`, `full` (640x192 b4), `full-b1`, `small` (192x64 b4), `default` (the
+    /// embedded default job's 128x64 b2), `sampler`.
     #[arg(long, default_value = "all")]
     pub only: String,
+    /// `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 struct Config {
@@ -30,7 +34,7 @@ struct Config {
     decoder_width: f64,
 }
 
-const CONFIGS: [Config; 3] = [
+const CONFIGS: [Config; 4] = [
     Config {
         name: "full",
         width: 640,
@@ -53,6 +57,15 @@ const CONFIGS: [Config; 3] = [
         height: 64,
         batch: 4,
         encoder_width: 0.5,
+        decoder_width: 0.5,
+    },
+    // examples/default.toml, the embedded default of `coordinator demo`.
+    Config {
+        name: "default",
+        width: 128,
+        height: 64,
+        batch: 2,
+        encoder_width: 0.25,
         decoder_width: 0.5,
     },
 ];
@@ -93,18 +106,23 @@ fn samples(data: &dyn Dataset, n: usize) -> Result<Vec<Sample>> {
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
-    let dev = Device::Cpu;
-    println!(
-        "# mdd bench (candle, {} threads)",
-        candle_core::utils::get_num_threads()
-    );
-    println!("{:<28} {:>10}", "measurement", "median ms");
+    let dev = crate::device::open_device(&args.device)?;
+    let place = if dev.is_cpu() {
+        format!("{} threads", candle_core::utils::get_num_threads())
+    } else {
+        args.device.clone()
+    };
+    println!("# mdd bench (candle, {place})");
+    println!("{:<34} {:>10}", "measurement", "median ms");
     for c in CONFIGS
         .iter()
         .filter(|c| args.only == "all" || args.only == c.name)
     {
         let spec = spec_for(c)?;
-        let label = format!("{}x{} b{} w{}", c.width, c.height, c.batch, c.encoder_width);
+        let label = format!(
+            "{}x{} b{} e{} d{}",
+            c.width, c.height, c.batch, c.encoder_width, c.decoder_width
+        );
         for branch in [Branch::Sup, Branch::Unsup] {
             let data = open_job_data(&spec, branch).context("synthetic bench data")?;
             let mut trainer = BranchTrainer::new(&spec, branch, &dev)?;
@@ -114,18 +132,20 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 let xb = x.repeat((c.batch, 1, 1, 1))?;
                 let ms = time(args.iters, || {
                     trainer.net().forward_t(&xb, false)?;
+                    dev.synchronize()?;
                     Ok(())
                 })?;
-                println!("{:<28} {:>10.1}", format!("{label} inference"), ms);
+                println!("{:<34} {:>10.1}", format!("{label} inference"), ms);
             }
             let batch = samples(data.train.as_ref(), c.batch)?;
             let mut step = 0u64;
             let ms = time(args.iters, || {
                 trainer.step(step, batch.clone(), None)?;
                 step += 1;
+                dev.synchronize()?;
                 Ok(())
             })?;
-            println!("{:<28} {:>10.1}", format!("{label} {branch} step"), ms);
+            println!("{:<34} {:>10.1}", format!("{label} {branch} step"), ms);
         }
     }
     if args.only == "all" || args.only == "sampler" {
@@ -136,6 +156,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         let pix = Tensor::cat(&[&u, &v], 3)?;
         let fwd = time(args.iters, || {
             sample_bilinear(&img, &pix)?;
+            dev.synchronize()?;
             Ok(())
         })?;
         let iv = Var::from_tensor(&img)?;
@@ -143,11 +164,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         let bwd = time(args.iters, || {
             let out = sample_bilinear(iv.as_tensor(), pv.as_tensor())?;
             out.sum_all()?.backward()?;
+            dev.synchronize()?;
             Ok(())
         })?;
-        println!("{:<28} {:>10.1}", "sampler 12x3x192x640 fwd", fwd);
-        println!("{:<28} {:>10.1}", "sampler 12x3x192x640 fwd+bwd", bwd);
-        let _ = DType::F32;
+        println!("{:<34} {:>10.1}", "sampler 12x3x192x640 fwd", fwd);
+        println!("{:<34} {:>10.1}", "sampler 12x3x192x640 fwd+bwd", bwd);
     }
     Ok(())
 }

@@ -6,6 +6,7 @@ mod cmd_bench;
 mod cmd_eval;
 mod cmd_predict;
 mod cmd_synth;
+mod device;
 mod grpc_peer;
 mod health;
 mod run_loop;

@@ -41,6 +41,9 @@ pub struct TrainArgs {
     /// CPU threads of the trainer (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Where the trainer runs: `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
     /// Serve /healthz and /readyz on this address (off unless given).
     #[arg(long)]
     pub health_addr: Option<SocketAddr>,
@@ -98,13 +101,14 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
     let threads = args
         .threads
         .unwrap_or_else(candle_core::utils::get_num_threads);
+    let device = crate::device::open_device(&args.device)?;
     let mut current: Option<Running> = None;
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     loop {
         let reg = client
             .register(pb::RegisterRequest {
                 branch: pb_branch(branch) as i32,
-                device: "cpu".into(),
+                device: crate::device::device_label(&device),
                 version: env!("CARGO_PKG_VERSION").into(),
                 hostname: hostname(),
                 threads: threads as u32,
@@ -148,7 +152,7 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
                 }
                 Ok(r) => match r.action {
                     Some(Action::Assign(a)) if current.is_none() => {
-                        current = Some(start(&client, &handle, branch, a)?);
+                        current = Some(start(&client, &handle, branch, &device, a)?);
                     }
                     Some(Action::Assign(a)) => {
                         tracing::warn!(assignment = %a.assignment_id, "assigned while still busy; ignored");
@@ -191,6 +195,7 @@ fn start(
     client: &CoordinatorClient,
     handle: &Handle,
     branch: Branch,
+    device: &Device,
     a: pb::Assignment,
 ) -> anyhow::Result<Running> {
     tracing::info!(assignment = %a.assignment_id, job = %a.job_id, start_step = a.start_step, checkpoint = %a.checkpoint_id, "assignment received");
@@ -200,6 +205,7 @@ fn start(
         client: client.clone(),
         runtime: handle.clone(),
         branch,
+        device: device.clone(),
         stop: Stop {
             cancel: cancel_rx,
             aborted: Arc::default(),
@@ -228,6 +234,7 @@ struct Assignment {
     client: CoordinatorClient,
     runtime: Handle,
     branch: Branch,
+    device: Device,
     stop: Stop,
     step: Arc<AtomicU64>,
     assignment_id: String,
@@ -300,7 +307,7 @@ impl Assignment {
         let s = &spec.schedule;
         let data = open_job_data(&spec, self.branch).context("opening the job's data")?;
         let mut trainer =
-            BranchTrainer::new(&spec, self.branch, &Device::Cpu).context("building the trainer")?;
+            BranchTrainer::new(&spec, self.branch, &self.device).context("building the trainer")?;
         if !self.checkpoint_id.is_empty() {
             let bytes = self.call(self.client.fetch_checkpoint(&self.checkpoint_id))?;
             trainer

@@ -6,6 +6,7 @@ use candle_nn::VarBuilder;
 
 use super::conv::{Conv3x3, ConvBlock};
 use super::scaled_channels;
+use crate::ops::upsample2x_concat;
 
 /// Initial bias of the disparity heads: sigmoid(−4.6) ≈ 0.01, i.e. about 9 m through disp_to_depth(0.1, 100),
 /// instead of the 0.2 m that a zero-centred head gives. Both branches work in metres (LiDAR, the rig's real
@@ -88,11 +89,8 @@ impl DepthDecoder {
         let mut outs = vec![None; self.num_scales];
         for (k, i) in (0..5).rev().enumerate() {
             x = self.upconv0[k].forward(&x)?;
-            let (_, _, h, w) = x.dims4()?;
-            x = x.upsample_nearest2d(h * 2, w * 2)?;
-            if i > 0 {
-                x = Tensor::cat(&[&x, &feats[i - 1]], 1)?;
-            }
+            let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
+            x = upsample2x_concat(&x, skip)?;
             x = self.upconv1[k].forward(&x)?;
             if let Some(head) = &self.heads[k] {
                 let y = head.forward(&x)?;

@@ -18,6 +18,8 @@
 //!   custom op on the CPU.
 //! * [`resize_bilinear`]: bilinear resize with `align_corners = false` (PyTorch
 //!   `F.interpolate(mode="bilinear")`), and [`upsample_nearest2x`].
+//! * [`upsample2x_concat`]: the decoder's nearest ×2 upsampling fused with its skip concatenation,
+//!   a custom op on the CPU with [`upsample2x_concat_composite`] as oracle and fallback.
 //! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
 //!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
 //!   fallback.
@@ -39,6 +41,8 @@ mod reflect_mean;
 mod reflect_mean_cpu;
 mod reflect_pad;
 mod resize;
+mod upsample_concat;
+mod upsample_concat_cpu;
 
 pub use batch_norm::{
     batch_norm_eval, batch_norm_eval_composite, batch_norm_train, batch_norm_train_composite,
@@ -53,3 +57,4 @@ pub use max_pool::{max_pool3x3_s2, max_pool3x3_s2_composite};
 pub use reflect_mean::reflect_mean3x3;
 pub use reflect_pad::reflect_pad2d;
 pub use resize::{interpolation_matrix, resize_bilinear, upsample_nearest2x};
+pub use upsample_concat::{upsample2x_concat, upsample2x_concat_composite};

@@ -1,0 +1,79 @@
+//! CPU kernels of the decoder's nearest ×2 upsampling concatenated with a skip connection: the forward
+//! (each input pixel to a 2×2 block, skip planes copied after the upsampled ones) and its adjoint (2×2
+//! block sums, skip planes copied back). One rayon task per output plane.
+
+use super::cpu_kernel::Real;
+use rayon::prelude::*;
+
+/// `x` `[b, c, h, w]`, skip `[b, cs, 2h, 2w]` (cs = 0 without one).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct UpDims {
+    pub b: usize,
+    pub c: usize,
+    pub cs: usize,
+    pub h: usize,
+    pub w: usize,
+}
+
+impl UpDims {
+    fn out_plane(&self) -> usize {
+        4 * self.h * self.w
+    }
+}
+
+/// Forward: `[b, c + cs, 2h, 2w]`.
+pub(crate) fn forward<T: Real>(x: &[T], skip: &[T], d: UpDims) -> Vec<T> {
+    let (ct, op, ip) = (d.c + d.cs, d.out_plane(), d.h * d.w);
+    let mut out = vec![T::ZERO; d.b * ct * op];
+    if op == 0 {
+        return out;
+    }
+    out.par_chunks_mut(op).enumerate().for_each(|(plane, o)| {
+        let (b, ch) = (plane / ct, plane % ct);
+        if ch >= d.c {
+            let s = (b * d.cs + ch - d.c) * op;
+            o.copy_from_slice(&skip[s..s + op]);
+            return;
+        }
+        let src = &x[(b * d.c + ch) * ip..(b * d.c + ch + 1) * ip];
+        for (rows, line) in o.chunks_exact_mut(4 * d.w).zip(src.chunks_exact(d.w)) {
+            let (top, bottom) = rows.split_at_mut(2 * d.w);
+            for (pair, &v) in top.chunks_exact_mut(2).zip(line) {
+                pair[0] = v;
+                pair[1] = v;
+            }
+            bottom.copy_from_slice(top);
+        }
+    });
+    out
+}
+
+/// Backward: the gradients of `x` (2×2 block sums of its planes) and of the skip (its planes).
+pub(crate) fn backward<T: Real>(grad: &[T], d: UpDims) -> (Vec<T>, Vec<T>) {
+    let (ct, op, ip) = (d.c + d.cs, d.out_plane(), d.h * d.w);
+    let mut dx = vec![T::ZERO; d.b * d.c * ip];
+    let mut dskip = vec![T::ZERO; d.b * d.cs * op];
+    if op == 0 {
+        return (dx, dskip);
+    }
+    let g_plane = |b: usize, ch: usize| &grad[(b * ct + ch) * op..(b * ct + ch + 1) * op];
+    dx.par_chunks_mut(ip).enumerate().for_each(|(plane, o)| {
+        let g = g_plane(plane / d.c, plane % d.c);
+        for (line, rows) in o.chunks_exact_mut(d.w).zip(g.chunks_exact(4 * d.w)) {
+            let (top, bottom) = rows.split_at(2 * d.w);
+            for ((v, t), bt) in line
+                .iter_mut()
+                .zip(top.chunks_exact(2))
+                .zip(bottom.chunks_exact(2))
+            {
+                *v = (t[0] + t[1]) + (bt[0] + bt[1]);
+            }
+        }
+    });
+    if d.cs > 0 {
+        dskip.par_chunks_mut(op).enumerate().for_each(|(plane, o)| {
+            o.copy_from_slice(g_plane(plane / d.cs, d.c + plane % d.cs));
+        });
+    }
+    (dx, dskip)
+}
