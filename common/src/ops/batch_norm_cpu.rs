@@ -88,7 +88,7 @@ pub(crate) fn forward<T: Real>(
             let (a, b) = coef[plane % d.c];
             for (o, &v) in yp.iter_mut().zip(xp) {
                 let t = v * a + b;
-                *o = if relu && !(t > T::ZERO) { T::ZERO } else { t };
+                *o = if !relu || t > T::ZERO { t } else { T::ZERO };
             }
         });
     y
@@ -110,10 +110,10 @@ pub(crate) fn backward<T: Real>(
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let n = d.count() as f64;
     let masked = |yv: T, g: T| -> f64 {
-        if relu && !(yv > T::ZERO) {
-            0.0
-        } else {
+        if !relu || yv > T::ZERO {
             g.to_f64()
+        } else {
+            0.0
         }
     };
     // Per channel Σ g and Σ g·x̂.
@@ -155,13 +155,13 @@ pub(crate) fn backward<T: Real>(
                     let (ta, k1) = (T::from_f64(a), T::from_f64(-a * mgx * r));
                     let k0 = T::from_f64(a * (-mg + m * r * mgx));
                     for (((o, &xv), &yv), &g) in dxp.iter_mut().zip(xp).zip(yp).zip(gp) {
-                        let g = if relu && !(yv > T::ZERO) { T::ZERO } else { g };
+                        let g = if !relu || yv > T::ZERO { g } else { T::ZERO };
                         *o = g * ta + xv * k1 + k0;
                     }
                 } else {
                     let ta = T::from_f64(a);
                     for ((o, &yv), &g) in dxp.iter_mut().zip(yp).zip(gp) {
-                        let g = if relu && !(yv > T::ZERO) { T::ZERO } else { g };
+                        let g = if !relu || yv > T::ZERO { g } else { T::ZERO };
                         *o = g * ta;
                     }
                 }
