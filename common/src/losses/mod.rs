@@ -8,7 +8,7 @@ pub mod supervised;
 pub mod unsupervised;
 
 pub use distill::distillation;
-pub use photometric::{min_reprojection, photometric_error};
+pub use photometric::{min_reprojection, photometric_error, photometric_error_composite};
 pub use smoothness::edge_aware_smoothness;
 pub use ssim::ssim_term;
 pub use supervised::{supervised_l1, supervised_nll, SupervisedTerms};

@@ -4,9 +4,20 @@
 use candle_core::{Result, Tensor};
 
 use super::ssim::ssim_term;
+use crate::ops::{photometric_error_fused, photometric_fused_available};
 
-/// pe(pred, target): [B, 3, H, W] × 2 → [B, 1, H, W].
+/// pe(pred, target): [B, 3, H, W] × 2 → [B, 1, H, W]. On the CPU the fused op
+/// ([`photometric_error_fused`]), elsewhere [`photometric_error_composite`].
 pub fn photometric_error(pred: &Tensor, target: &Tensor, alpha: f64) -> Result<Tensor> {
+    if photometric_fused_available(pred, target) {
+        photometric_error_fused(pred, target, alpha)
+    } else {
+        photometric_error_composite(pred, target, alpha)
+    }
+}
+
+/// The same from candle ops (the SSIM term of `ssim.rs` and an L1 mean).
+pub fn photometric_error_composite(pred: &Tensor, target: &Tensor, alpha: f64) -> Result<Tensor> {
     let l1 = (target - pred)?.abs()?.mean_keepdim(1)?;
     let ssim = ssim_term(pred, target)?.mean_keepdim(1)?;
     (ssim * alpha)? + (l1 * (1.0 - alpha))?
@@ -41,6 +52,57 @@ mod tests {
             .unwrap();
         assert_eq!(got.len(), 16);
         assert!(got.iter().all(|v| (v - want).abs() < 1e-12));
+    }
+
+    #[test]
+    fn fused_op_matches_the_composite_value_and_gradients() {
+        use candle_core::{DType, Var};
+        let dev = Device::Cpu;
+        for dtype in [DType::F64, DType::F32] {
+            let x = Var::from_tensor(
+                &Tensor::rand(0f64, 1f64, (2, 3, 5, 7), &dev)
+                    .unwrap()
+                    .to_dtype(dtype)
+                    .unwrap(),
+            )
+            .unwrap();
+            let y = Var::from_tensor(
+                &Tensor::rand(0f64, 1f64, (2, 3, 5, 7), &dev)
+                    .unwrap()
+                    .to_dtype(dtype)
+                    .unwrap(),
+            )
+            .unwrap();
+            let r = Tensor::rand(0f64, 1f64, (2, 1, 5, 7), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let a = photometric_error(x.as_tensor(), y.as_tensor(), 0.85).unwrap();
+            let b = photometric_error_composite(x.as_tensor(), y.as_tensor(), 0.85).unwrap();
+            let diff = |p: &Tensor, q: &Tensor| -> f64 {
+                (p - q)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_dtype(DType::F64)
+                    .unwrap()
+                    .to_scalar::<f64>()
+                    .unwrap()
+            };
+            let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
+            assert!(diff(&a, &b) < tol, "{dtype:?} value");
+            let ga = (a * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let gb = (b * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            for v in [&x, &y] {
+                let d = diff(
+                    ga.get(v.as_tensor()).unwrap(),
+                    gb.get(v.as_tensor()).unwrap(),
+                );
+                assert!(d < tol * 10.0, "{dtype:?} gradient {d}");
+            }
+        }
     }
 
     #[test]

@@ -20,6 +20,8 @@
 //!   `F.interpolate(mode="bilinear")`), and [`upsample_nearest2x`].
 //! * [`upsample2x_concat`]: the decoder's nearest ×2 upsampling fused with its skip concatenation,
 //!   a custom op on the CPU with [`upsample2x_concat_composite`] as oracle and fallback.
+//! * [`photometric_error_fused`]: Monodepth2's photometric error (SSIM + L1, channel mean) as one
+//!   custom op with a hand-written backward; `losses::photometric_error_composite` is its oracle.
 //! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
 //!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
 //!   fallback.
@@ -37,6 +39,8 @@ mod grid_sample_composite;
 mod grid_sample_cpu;
 mod max_pool;
 mod max_pool_cpu;
+mod photometric;
+mod photometric_cpu;
 mod reflect_mean;
 mod reflect_mean_cpu;
 mod reflect_pad;
@@ -54,6 +58,7 @@ pub use error::OpsError;
 pub use grid_sample::{sample_bilinear, sample_bilinear_custom};
 pub use grid_sample_composite::sample_bilinear_composite;
 pub use max_pool::{max_pool3x3_s2, max_pool3x3_s2_composite};
+pub use photometric::{photometric_error_fused, photometric_fused_available};
 pub use reflect_mean::reflect_mean3x3;
 pub use reflect_pad::reflect_pad2d;
 pub use resize::{interpolation_matrix, resize_bilinear, upsample_nearest2x};

@@ -57,23 +57,50 @@ fn add3_rows<T: Real>(a: &[T], b: &[T], c: &[T], scale: T, out: &mut [T]) {
     }
 }
 
+/// The reflect-padded 3×3 mean of one `h × w` plane into `out`; `t` is scratch of the same size.
+pub(crate) fn mean_plane<T: Real>(plane: &[T], out: &mut [T], t: &mut [T], h: usize, w: usize) {
+    let ninth = <T as candle_core::WithDType>::from_f64(1.0 / 9.0);
+    for (tr, xr) in t.chunks_exact_mut(w).zip(plane.chunks_exact(w)) {
+        sum3_row(xr, tr);
+    }
+    for (i, orow) in out.chunks_exact_mut(w).enumerate() {
+        let (up, down) = (reflect(i as isize - 1, h), reflect(i as isize + 1, h));
+        let row = |r: usize| &t[r * w..(r + 1) * w];
+        add3_rows(row(up), row(i), row(down), ninth, orow);
+    }
+}
+
+/// The adjoint of [`mean_plane`]: the input gradient of one plane from its output gradient `go`.
+pub(crate) fn mean_plane_adjoint<T: Real>(go: &[T], g: &mut [T], t: &mut [T], h: usize, w: usize) {
+    let ninth = <T as candle_core::WithDType>::from_f64(1.0 / 9.0);
+    // t = Vᵀ·ȳ / 9, row by row: the row-level form of `sum3_row_adjoint`.
+    let row = |r: usize| &go[r * w..(r + 1) * w];
+    let zero = vec![T::ZERO; w];
+    for (k, trow) in t.chunks_exact_mut(w).enumerate() {
+        let above = if k >= 1 { row(k - 1) } else { &zero };
+        let below = if k + 1 < h { row(k + 1) } else { &zero };
+        add3_rows(above, row(k), below, ninth, trow);
+    }
+    for (k, extra) in [(1, 0), (h - 2, h - 1)] {
+        for (tv, &gv) in t[k * w..(k + 1) * w].iter_mut().zip(row(extra)) {
+            *tv += gv * ninth;
+        }
+    }
+    // x̄ = Hᵀ·t.
+    for (gr, tr) in g.chunks_exact_mut(w).zip(t.chunks_exact(w)) {
+        sum3_row_adjoint(tr, gr);
+    }
+}
+
 /// Forward: `x` `[planes, h, w]` to the same shape.
 pub(crate) fn forward<T: Real>(x: &[T], d: MeanDims) -> Vec<T> {
     let (h, w) = (d.h, d.w);
-    let ninth = <T as candle_core::WithDType>::from_f64(1.0 / 9.0);
     let mut out = vec![T::ZERO; d.planes * h * w];
     out.par_chunks_mut(h * w)
         .zip(x.par_chunks(h * w))
         .for_each(|(o, plane)| {
             let mut t = vec![T::ZERO; h * w];
-            for (tr, xr) in t.chunks_exact_mut(w).zip(plane.chunks_exact(w)) {
-                sum3_row(xr, tr);
-            }
-            for (i, orow) in o.chunks_exact_mut(w).enumerate() {
-                let (up, down) = (reflect(i as isize - 1, h), reflect(i as isize + 1, h));
-                let row = |r: usize| &t[r * w..(r + 1) * w];
-                add3_rows(row(up), row(i), row(down), ninth, orow);
-            }
+            mean_plane(plane, o, &mut t, h, w);
         });
     out
 }
@@ -81,29 +108,12 @@ pub(crate) fn forward<T: Real>(x: &[T], d: MeanDims) -> Vec<T> {
 /// Backward: the input gradient `[planes, h, w]` from the output gradient.
 pub(crate) fn backward<T: Real>(grad_out: &[T], d: MeanDims) -> Vec<T> {
     let (h, w) = (d.h, d.w);
-    let ninth = <T as candle_core::WithDType>::from_f64(1.0 / 9.0);
     let mut grad = vec![T::ZERO; d.planes * h * w];
     grad.par_chunks_mut(h * w)
         .zip(grad_out.par_chunks(h * w))
         .for_each(|(g, go)| {
-            // t = Vᵀ·ȳ / 9, row by row: the row-level form of `sum3_row_adjoint`.
             let mut t = vec![T::ZERO; h * w];
-            let row = |r: usize| &go[r * w..(r + 1) * w];
-            let zero = vec![T::ZERO; w];
-            for (k, trow) in t.chunks_exact_mut(w).enumerate() {
-                let above = if k >= 1 { row(k - 1) } else { &zero };
-                let below = if k + 1 < h { row(k + 1) } else { &zero };
-                add3_rows(above, row(k), below, ninth, trow);
-            }
-            for (k, extra) in [(1, 0), (h - 2, h - 1)] {
-                for (tv, &gv) in t[k * w..(k + 1) * w].iter_mut().zip(row(extra)) {
-                    *tv += gv * ninth;
-                }
-            }
-            // x̄ = Hᵀ·t.
-            for (gr, tr) in g.chunks_exact_mut(w).zip(t.chunks_exact(w)) {
-                sum3_row_adjoint(tr, gr);
-            }
+            mean_plane_adjoint(go, g, &mut t, h, w);
         });
     grad
 }
