@@ -52,7 +52,7 @@ pub fn state_name(state: i32) -> &'static str {
     }
 }
 
-fn branch_name(b: i32) -> &'static str {
+pub fn branch_name(b: i32) -> &'static str {
     match pb::Branch::try_from(b) {
         Ok(pb::Branch::Sup) => "sup",
         Ok(pb::Branch::Unsup) => "unsup",

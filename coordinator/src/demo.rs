@@ -4,7 +4,7 @@
 //! of both branches at the start and at the end.
 
 use crate::auth::RequireToken;
-use crate::client_commands::{self, state_name};
+use crate::client_commands::{self, branch_name, state_name};
 use crate::serve;
 use crate::state::Config;
 use anyhow::{bail, Context};
@@ -105,14 +105,6 @@ fn spawn_worker(
         .stderr(Stdio::inherit())
         .spawn()
         .with_context(|| format!("starting the {branch} worker ({})", bin.display()))
-}
-
-fn branch_name(b: i32) -> &'static str {
-    match pb::Branch::try_from(b) {
-        Ok(pb::Branch::Sup) => "sup",
-        Ok(pb::Branch::Unsup) => "unsup",
-        _ => "?",
-    }
 }
 
 const SHOWN: [&str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];

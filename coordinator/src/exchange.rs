@@ -76,7 +76,7 @@ impl Coordinator {
             // The run may have ended while we waited; the exchange still happened.
             if let Ok(job) = reg.job_mut(job_id) {
                 job.exchanges += 1;
-                self.persist_job(job)?;
+                self.persist_job_progress(job)?;
             }
         }
         Ok(exchanged.peer)

@@ -79,7 +79,7 @@ impl SledStore {
         value: &T,
     ) -> Result<(), StoreError> {
         Self::put(tree, key, value)?;
-        self.db.flush().map(|_| ()).map_err(backend("flush"))
+        Store::flush(self)
     }
 
     fn get<T: DeserializeOwned>(tree: &sled::Tree, key: &str) -> Result<Option<T>, StoreError> {
@@ -116,7 +116,7 @@ impl Store for SledStore {
         // sled's generate_id is monotonic across restarts; start at 1 so ids read naturally.
         let id = self.db.generate_id().map_err(backend("generate id"))?;
         // Durable before it is handed out: an id is never given twice across a crash.
-        self.db.flush().map_err(backend("flush"))?;
+        Store::flush(self)?;
         Ok(id + 1)
     }
 
@@ -134,6 +134,10 @@ impl Store for SledStore {
 
     fn put_job(&self, job: &JobRecord) -> Result<(), StoreError> {
         self.put_durable(&self.jobs, &job.id, job)
+    }
+
+    fn put_job_progress(&self, job: &JobRecord) -> Result<(), StoreError> {
+        Self::put(&self.jobs, &job.id, job)
     }
 
     fn job(&self, id: &str) -> Result<Option<JobRecord>, StoreError> {
@@ -187,7 +191,7 @@ impl Store for SledStore {
             .checkpoints
             .insert(record.id.as_str(), bytes)
             .map_err(backend("write checkpoint"))?;
-        self.db.flush().map_err(backend("flush"))?;
+        Store::flush(self)?;
         old.map(|v| decode(record.id.as_bytes(), &v)).transpose()
     }
 

@@ -99,6 +99,16 @@ impl Coordinator {
         Ok(())
     }
 
+    /// `persist_job` for per-step counters: no fsync on the exchange path (which holds the registry lock).
+    pub fn persist_job_progress(&self, job: &mut JobRecord) -> Result<(), CoordError> {
+        job.updated_ms = now_ms();
+        self.store.put_job_progress(job)?;
+        self.events.publish(Event::Status {
+            job_id: job.id.clone(),
+        });
+        Ok(())
+    }
+
     pub fn persist_worker(&self, worker: &LiveWorker) -> Result<(), CoordError> {
         self.store.put_worker(&worker.record)?;
         Ok(())

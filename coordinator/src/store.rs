@@ -29,6 +29,9 @@ pub trait Store: Send + Sync + 'static {
     fn flush(&self) -> Result<(), StoreError>;
 
     fn put_job(&self, job: &JobRecord) -> Result<(), StoreError>;
+    /// Like `put_job` but without waiting for the disk: for counters rewritten every step (the exchange
+    /// count), which the next durable write or the periodic flush carries.
+    fn put_job_progress(&self, job: &JobRecord) -> Result<(), StoreError>;
     fn job(&self, id: &str) -> Result<Option<JobRecord>, StoreError>;
     fn jobs(&self) -> Result<Vec<JobRecord>, StoreError>;
 
