@@ -30,6 +30,9 @@ fn cases() -> Vec<([usize; 4], usize, usize, ConvSpec, bool)> {
         ([2, 4, 6, 9], 3, 3, ConvSpec::reflect(1), true),
         ([2, 4, 6, 9], 3, 3, ConvSpec::reflect(1).with_elu(), true),
         ([1, 3, 5, 6], 2, 5, ConvSpec::reflect(2).with_elu(), false),
+        // Large enough for the forward to split the output rows into several im2col tiles.
+        ([2, 16, 40, 64], 4, 3, ConvSpec::reflect(1).with_elu(), true),
+        ([1, 8, 34, 130], 5, 3, z(2, 1), false),
     ]
 }
 

@@ -10,7 +10,7 @@
 //! itself as `col_b`. The im2col buffer is reused between the calls of one thread.
 
 use super::cpu_kernel::Real;
-use super::gemm::{matmul, View};
+use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
 use std::any::TypeId;
 use std::cell::RefCell;
@@ -120,12 +120,24 @@ impl Tables {
 
 /// im2col of one input plane into its `kh·kw` rows of `col_b`.
 fn im2col_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let (wo, p) = (g.wo(), g.p());
+    im2col_plane_rows(src, dst, g, t, 0..g.ho());
+}
+
+/// im2col of output rows `oy` of one input plane: `kh·kw` rows of `oy.len()·wo` columns.
+fn im2col_plane_rows<T: Real>(
+    src: &[T],
+    dst: &mut [T],
+    g: &ConvGeometry,
+    t: &Tables,
+    oy: std::ops::Range<usize>,
+) {
+    let wo = g.wo();
+    let p = oy.len() * wo;
     for (r, row) in dst.chunks_exact_mut(p).enumerate() {
         let (ky, kx) = (r / g.kw, r % g.kw);
         let cols = &t.cols[kx];
         let (lo, hi) = t.inner[kx];
-        for (out, iy) in row.chunks_exact_mut(wo).zip(&t.rows[ky]) {
+        for (out, iy) in row.chunks_exact_mut(wo).zip(&t.rows[ky][oy.clone()]) {
             let Some(iy) = *iy else {
                 out.fill(T::ZERO);
                 continue;
@@ -265,21 +277,25 @@ pub(crate) fn forward<T: Real>(
         return out;
     }
     let w_mat = View::row_major(w, g.co, k);
-    for_each_col(x, g, |b, col| {
-        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
-        if let Some(bias) = bias {
-            for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
-                plane.fill(v);
+    if !g.is_pointwise() {
+        forward_tiled(x, w_mat, bias, g, &mut out);
+    } else {
+        for_each_col(x, g, |b, col| {
+            let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+            if let Some(bias) = bias {
+                for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
+                    plane.fill(v);
+                }
             }
-        }
-        matmul(
-            out_b,
-            w_mat,
-            View::row_major(col, k, p),
-            bias.is_some(),
-            T::ONE,
-        );
-    });
+            matmul(
+                out_b,
+                w_mat,
+                View::row_major(col, k, p),
+                bias.is_some(),
+                T::ONE,
+            );
+        });
+    }
     if elu {
         out.par_chunks_mut(1 << 14).for_each(|c| {
             for v in c {
@@ -290,6 +306,69 @@ pub(crate) fn forward<T: Real>(
         });
     }
     out
+}
+
+/// Output rows per im2col tile: about 256 KiB of f32 columns, so that a tile stays in the core's L2
+/// cache between im2col and the GEMM that reads it (the whole `K × P` matrix of a full-resolution
+/// layer is tens of MB).
+fn tile_rows(g: &ConvGeometry) -> usize {
+    (65536 / (g.k() * g.wo()).max(1)).clamp(1, g.ho().max(1))
+}
+
+/// The forward over tiles of output rows, in parallel: each task builds its tile's columns and
+/// multiplies them on its own thread, then the tiles are copied into `out`.
+fn forward_tiled<T: Real>(
+    x: &[T],
+    w_mat: View<'_, T>,
+    bias: Option<&[T]>,
+    g: &ConvGeometry,
+    out: &mut [T],
+) {
+    let (k, p, wo, in_b) = (g.k(), g.p(), g.wo(), g.ci * g.in_plane());
+    let t = Tables::new(g);
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let tiles: Vec<Vec<T>> = tasks
+        .par_iter()
+        .map_init(Vec::new, |col: &mut Vec<T>, &(b, i)| {
+            let oy = i * rows..((i + 1) * rows).min(g.ho());
+            let pt = oy.len() * wo;
+            col.resize(k * pt, T::ZERO);
+            let x_b = &x[b * in_b..(b + 1) * in_b];
+            let per_ci = g.kh * g.kw * pt;
+            for (dst, src) in col
+                .chunks_exact_mut(per_ci)
+                .zip(x_b.chunks_exact(g.in_plane()))
+            {
+                im2col_plane_rows(src, dst, g, &t, oy.clone());
+            }
+            let mut o = vec![T::ZERO; g.co * pt];
+            if let Some(bias) = bias {
+                for (plane, &v) in o.chunks_exact_mut(pt).zip(bias) {
+                    plane.fill(v);
+                }
+            }
+            matmul_serial(
+                &mut o,
+                w_mat,
+                View::row_major(col, k, pt),
+                bias.is_some(),
+                T::ONE,
+            );
+            o
+        })
+        .collect();
+    for (&(b, i), tile) in tasks.iter().zip(&tiles) {
+        let p0 = i * rows * wo;
+        let pt = tile.len() / g.co;
+        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+        for (dst, src) in out_b.chunks_exact_mut(p).zip(tile.chunks_exact(pt)) {
+            dst[p0..p0 + pt].copy_from_slice(src);
+        }
+    }
 }
 
 /// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:
@@ -322,23 +401,73 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
     out
 }
 
-/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`.
+/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows
+/// in parallel (each task accumulates its own partial sum; the partials are added at the end).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     let mut dw = vec![T::ZERO; g.co * k];
     if p == 0 {
         return dw;
     }
-    for_each_col(x, g, |b, col| {
-        let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
-        matmul(
-            &mut dw,
-            View::row_major(dy_b, g.co, p),
-            View::row_major(col, k, p).t(),
-            b > 0,
+    if g.is_pointwise() {
+        for_each_col(x, g, |b, col| {
+            let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
+            matmul(
+                &mut dw,
+                View::row_major(dy_b, g.co, p),
+                View::row_major(col, k, p).t(),
+                b > 0,
+                T::ONE,
+            );
+        });
+        return dw;
+    }
+    let (wo, in_b) = (g.wo(), g.ci * g.in_plane());
+    let t = Tables::new(g);
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let partial = |(mut acc, mut col): (Vec<T>, Vec<T>), &(b, i): &(usize, usize)| {
+        let oy = i * rows..((i + 1) * rows).min(g.ho());
+        let (p0, pt) = (oy.start * wo, oy.len() * wo);
+        col.resize(k * pt, T::ZERO);
+        let x_b = &x[b * in_b..(b + 1) * in_b];
+        let per_ci = g.kh * g.kw * pt;
+        for (dst, src) in col
+            .chunks_exact_mut(per_ci)
+            .zip(x_b.chunks_exact(g.in_plane()))
+        {
+            im2col_plane_rows(src, dst, g, &t, oy.clone());
+        }
+        let dy_b = &grad[b * g.co * p + p0..(b + 1) * g.co * p];
+        let dy_tile = View {
+            data: dy_b,
+            rows: g.co,
+            cols: pt,
+            rs: p,
+            cs: 1,
+        };
+        matmul_serial(
+            &mut acc,
+            dy_tile,
+            View::row_major(&col, k, pt).t(),
+            true,
             T::ONE,
         );
-    });
+        (acc, col)
+    };
+    let sums: Vec<Vec<T>> = tasks
+        .par_iter()
+        .fold(|| (vec![T::ZERO; g.co * k], Vec::new()), partial)
+        .map(|(acc, _)| acc)
+        .collect();
+    for s in sums {
+        for (d, v) in dw.iter_mut().zip(s) {
+            *d += v;
+        }
+    }
     dw
 }
 

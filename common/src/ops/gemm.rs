@@ -57,6 +57,28 @@ pub(crate) fn matmul<T: 'static + Copy>(
     accumulate: bool,
     one: T,
 ) {
+    matmul_with(dst, a, b, accumulate, one, true)
+}
+
+/// [`matmul`] on the calling thread only (for kernels that parallelise over tiles themselves).
+pub(crate) fn matmul_serial<T: 'static + Copy>(
+    dst: &mut [T],
+    a: View<'_, T>,
+    b: View<'_, T>,
+    accumulate: bool,
+    one: T,
+) {
+    matmul_with(dst, a, b, accumulate, one, false)
+}
+
+fn matmul_with<T: 'static + Copy>(
+    dst: &mut [T],
+    a: View<'_, T>,
+    b: View<'_, T>,
+    accumulate: bool,
+    one: T,
+    threads: bool,
+) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul: inner dimensions differ");
     assert!(dst.len() >= m * n, "matmul: destination too small");
@@ -65,7 +87,7 @@ pub(crate) fn matmul<T: 'static + Copy>(
         return;
     }
     // Small products lose more to thread hand-off than they gain.
-    let parallelism = if current_num_threads() > 1 && m * n * k >= 1 << 15 {
+    let parallelism = if threads && current_num_threads() > 1 && m * n * k >= 1 << 15 {
         gemm::Parallelism::Rayon(current_num_threads())
     } else {
         gemm::Parallelism::None
