@@ -161,15 +161,31 @@ fn im2col_plane_rows<T: Real>(
 
 /// The adjoint of [`im2col_plane`]: adds each of the plane's `kh·kw` rows of `dcol` back onto
 /// the input pixels they were read from.
+#[cfg(test)]
 fn col2im_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let (wo, p) = (g.wo(), g.p());
     dst.fill(T::ZERO);
+    col2im_plane_rows(src, dst, g, t, 0..g.ho(), 0);
+}
+
+/// The adjoint of [`im2col_plane_rows`]: adds the columns of output rows `oy` onto a band of input
+/// rows starting at row `r0` (`dst` holds the band; every source row of `oy` must lie in it).
+fn col2im_plane_rows<T: Real>(
+    src: &[T],
+    dst: &mut [T],
+    g: &ConvGeometry,
+    t: &Tables,
+    oy: std::ops::Range<usize>,
+    r0: usize,
+) {
+    let wo = g.wo();
+    let p = oy.len() * wo;
     for (r, row) in src.chunks_exact(p).enumerate() {
         let (ky, kx) = (r / g.kw, r % g.kw);
         let cols = &t.cols[kx];
         let (lo, hi) = t.inner[kx];
-        for (grad, iy) in row.chunks_exact(wo).zip(&t.rows[ky]) {
+        for (grad, iy) in row.chunks_exact(wo).zip(&t.rows[ky][oy.clone()]) {
             let Some(iy) = *iy else { continue };
+            let iy = iy - r0;
             let line = &mut dst[iy * g.w..(iy + 1) * g.w];
             if hi > lo {
                 let off = lo + kx - g.pad;
@@ -485,16 +501,60 @@ pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<
         }
         return dx;
     }
+    // Tiles of output rows in parallel: each multiplies its columns into a local dcol and adds them
+    // onto a local band of input rows (bands of neighbouring tiles overlap); the bands are then added
+    // into dx one after the other.
+    let (wo, ip) = (g.wo(), g.in_plane());
     let t = Tables::new(g);
-    with_scratch(k * p, |dcol: &mut [T]| {
-        for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
-            matmul(dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
-            let rows = g.kh * g.kw * p;
-            dx_b.par_chunks_mut(g.in_plane())
-                .zip(dcol.par_chunks(rows))
-                .for_each(|(plane, src)| col2im_plane(src, plane, g, &t));
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let bands: Vec<(usize, Vec<T>)> = tasks
+        .par_iter()
+        .map_init(Vec::new, |dcol: &mut Vec<T>, &(b, i)| {
+            let oy = i * rows..((i + 1) * rows).min(g.ho());
+            let (p0, pt) = (oy.start * wo, oy.len() * wo);
+            let src_rows = t.rows.iter().flat_map(|r| r[oy.clone()].iter().flatten());
+            let (r0, r1) = src_rows.fold((usize::MAX, 0), |(a, z), &r| (a.min(r), z.max(r + 1)));
+            if r0 >= r1 {
+                return (0, Vec::new());
+            }
+            dcol.resize(k * pt, T::ZERO);
+            let dy_b = &grad[b * g.co * p + p0..(b + 1) * g.co * p];
+            let dy_tile = View {
+                data: dy_b,
+                rows: g.co,
+                cols: pt,
+                rs: p,
+                cs: 1,
+            };
+            matmul_serial(dcol, wt, dy_tile, false, T::ONE);
+            let band_plane = (r1 - r0) * g.w;
+            let mut band = vec![T::ZERO; g.ci * band_plane];
+            let per_ci = g.kh * g.kw * pt;
+            for (dst, src) in band
+                .chunks_exact_mut(band_plane)
+                .zip(dcol.chunks_exact(per_ci))
+            {
+                col2im_plane_rows(src, dst, g, &t, oy.clone(), r0);
+            }
+            (r0, band)
+        })
+        .collect();
+    for (&(b, _), (r0, band)) in tasks.iter().zip(&bands) {
+        if band.is_empty() {
+            continue;
         }
-    });
+        let dx_b = &mut dx[b * in_b..(b + 1) * in_b];
+        let band_plane = band.len() / g.ci;
+        for (plane, src) in dx_b.chunks_exact_mut(ip).zip(band.chunks_exact(band_plane)) {
+            for (d, &v) in plane[r0 * g.w..r0 * g.w + band_plane].iter_mut().zip(src) {
+                *d += v;
+            }
+        }
+    }
     dx
 }
 
