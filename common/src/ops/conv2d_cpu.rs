@@ -7,13 +7,12 @@
 //! holds input pixel `(ci, oy·s + ky − p, ox·s + kx − p)` for every output pixel `(oy, ox)`.
 //! Padding reads zeros, or with `reflect` mirrors the index without repeating the border pixel
 //! (PyTorch `ReflectionPad2d`). A 1×1 stride-1 convolution without padding uses the input
-//! itself as `col_b`. The im2col buffer is reused between the calls of one thread.
+//! itself as `col_b`; the others build `col_b` by tiles of output rows small enough to stay in the
+//! L2 cache, one rayon task per tile with a buffer per worker thread.
 
 use super::cpu_kernel::Real;
 use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
-use std::any::TypeId;
-use std::cell::RefCell;
 
 /// The sizes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,6 +118,7 @@ impl Tables {
 }
 
 /// im2col of one input plane into its `kh·kw` rows of `col_b`.
+#[cfg(test)]
 fn im2col_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
     im2col_plane_rows(src, dst, g, t, 0..g.ho());
 }
@@ -208,74 +208,12 @@ fn col2im_plane_rows<T: Real>(
     }
 }
 
-/// im2col of batch element `x_b` into `col` (`K × P`), one rayon task per input channel.
-fn im2col<T: Real>(x_b: &[T], col: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let rows = g.kh * g.kw * g.p();
-    col.par_chunks_mut(rows)
-        .zip(x_b.par_chunks(g.in_plane()))
-        .for_each(|(dst, src)| im2col_plane(src, dst, g, t));
-}
-
-thread_local! {
-    static COL_F32: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-    static COL_F64: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
-}
-
-/// Runs `f` with this thread's reusable scratch buffer of `len` elements (contents undefined:
-/// every caller overwrites what it reads). Other float types get a fresh buffer.
-fn with_scratch<T: Real, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
-    fn run<U: Copy + Default, R>(
-        cell: &RefCell<Vec<U>>,
-        len: usize,
-        f: impl FnOnce(&mut [U]) -> R,
-    ) -> R {
-        let mut buf = cell.take();
-        if buf.len() < len {
-            buf = vec![U::default(); len];
-        }
-        let r = f(&mut buf[..len]);
-        cell.replace(buf);
-        r
+/// Runs `f(b, x_b)` for every batch element of a pointwise convolution, whose `col_b` is the input.
+fn for_each_pointwise<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
+    debug_assert!(g.is_pointwise());
+    for (b, x_b) in x.chunks_exact(g.ci * g.in_plane()).enumerate() {
+        f(b, x_b);
     }
-    let id = TypeId::of::<T>();
-    if id == TypeId::of::<f32>() {
-        COL_F32.with(|c| {
-            run(c, len, |b: &mut [f32]| {
-                // SAFETY: T is f32 (checked above), so the slice's type is unchanged.
-                let b = unsafe { &mut *(b as *mut [f32] as *mut [T]) };
-                f(b)
-            })
-        })
-    } else if id == TypeId::of::<f64>() {
-        COL_F64.with(|c| {
-            run(c, len, |b: &mut [f64]| {
-                // SAFETY: T is f64 (checked above).
-                let b = unsafe { &mut *(b as *mut [f64] as *mut [T]) };
-                f(b)
-            })
-        })
-    } else {
-        f(&mut vec![T::ZERO; len])
-    }
-}
-
-/// Runs `f(b, col_b)` for every batch element, with `col_b` built by im2col (or the input
-/// itself for a pointwise convolution).
-fn for_each_col<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
-    let in_b = g.ci * g.in_plane();
-    if g.is_pointwise() {
-        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
-            f(b, x_b);
-        }
-        return;
-    }
-    let t = Tables::new(g);
-    with_scratch(g.k() * g.p(), |col: &mut [T]| {
-        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
-            im2col(x_b, col, g, &t);
-            f(b, col);
-        }
-    });
 }
 
 /// Forward: `x` `[b, ci, h, w]`, `w` `[co, ci, kh, kw]`, optional bias `[co]`, to
@@ -296,7 +234,7 @@ pub(crate) fn forward<T: Real>(
     if !g.is_pointwise() {
         forward_tiled(x, w_mat, bias, g, &mut out);
     } else {
-        for_each_col(x, g, |b, col| {
+        for_each_pointwise(x, g, |b, col| {
             let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
             if let Some(bias) = bias {
                 for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
@@ -426,7 +364,7 @@ pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec
         return dw;
     }
     if g.is_pointwise() {
-        for_each_col(x, g, |b, col| {
+        for_each_pointwise(x, g, |b, col| {
             let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
             matmul(
                 &mut dw,
