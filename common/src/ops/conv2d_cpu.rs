@@ -7,13 +7,12 @@
 //! holds input pixel `(ci, oy·s + ky − p, ox·s + kx − p)` for every output pixel `(oy, ox)`.
 //! Padding reads zeros, or with `reflect` mirrors the index without repeating the border pixel
 //! (PyTorch `ReflectionPad2d`). A 1×1 stride-1 convolution without padding uses the input
-//! itself as `col_b`. The im2col buffer is reused between the calls of one thread.
+//! itself as `col_b`; the others build `col_b` by tiles of output rows small enough to stay in the
+//! L2 cache, one rayon task per tile with a buffer per worker thread.
 
 use super::cpu_kernel::Real;
-use super::gemm::{matmul, View};
+use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
-use std::any::TypeId;
-use std::cell::RefCell;
 
 /// The sizes of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,13 +118,26 @@ impl Tables {
 }
 
 /// im2col of one input plane into its `kh·kw` rows of `col_b`.
+#[cfg(test)]
 fn im2col_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let (wo, p) = (g.wo(), g.p());
+    im2col_plane_rows(src, dst, g, t, 0..g.ho());
+}
+
+/// im2col of output rows `oy` of one input plane: `kh·kw` rows of `oy.len()·wo` columns.
+fn im2col_plane_rows<T: Real>(
+    src: &[T],
+    dst: &mut [T],
+    g: &ConvGeometry,
+    t: &Tables,
+    oy: std::ops::Range<usize>,
+) {
+    let wo = g.wo();
+    let p = oy.len() * wo;
     for (r, row) in dst.chunks_exact_mut(p).enumerate() {
         let (ky, kx) = (r / g.kw, r % g.kw);
         let cols = &t.cols[kx];
         let (lo, hi) = t.inner[kx];
-        for (out, iy) in row.chunks_exact_mut(wo).zip(&t.rows[ky]) {
+        for (out, iy) in row.chunks_exact_mut(wo).zip(&t.rows[ky][oy.clone()]) {
             let Some(iy) = *iy else {
                 out.fill(T::ZERO);
                 continue;
@@ -149,15 +161,31 @@ fn im2col_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables)
 
 /// The adjoint of [`im2col_plane`]: adds each of the plane's `kh·kw` rows of `dcol` back onto
 /// the input pixels they were read from.
+#[cfg(test)]
 fn col2im_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let (wo, p) = (g.wo(), g.p());
     dst.fill(T::ZERO);
+    col2im_plane_rows(src, dst, g, t, 0..g.ho(), 0);
+}
+
+/// The adjoint of [`im2col_plane_rows`]: adds the columns of output rows `oy` onto a band of input
+/// rows starting at row `r0` (`dst` holds the band; every source row of `oy` must lie in it).
+fn col2im_plane_rows<T: Real>(
+    src: &[T],
+    dst: &mut [T],
+    g: &ConvGeometry,
+    t: &Tables,
+    oy: std::ops::Range<usize>,
+    r0: usize,
+) {
+    let wo = g.wo();
+    let p = oy.len() * wo;
     for (r, row) in src.chunks_exact(p).enumerate() {
         let (ky, kx) = (r / g.kw, r % g.kw);
         let cols = &t.cols[kx];
         let (lo, hi) = t.inner[kx];
-        for (grad, iy) in row.chunks_exact(wo).zip(&t.rows[ky]) {
+        for (grad, iy) in row.chunks_exact(wo).zip(&t.rows[ky][oy.clone()]) {
             let Some(iy) = *iy else { continue };
+            let iy = iy - r0;
             let line = &mut dst[iy * g.w..(iy + 1) * g.w];
             if hi > lo {
                 let off = lo + kx - g.pad;
@@ -180,74 +208,12 @@ fn col2im_plane<T: Real>(src: &[T], dst: &mut [T], g: &ConvGeometry, t: &Tables)
     }
 }
 
-/// im2col of batch element `x_b` into `col` (`K × P`), one rayon task per input channel.
-fn im2col<T: Real>(x_b: &[T], col: &mut [T], g: &ConvGeometry, t: &Tables) {
-    let rows = g.kh * g.kw * g.p();
-    col.par_chunks_mut(rows)
-        .zip(x_b.par_chunks(g.in_plane()))
-        .for_each(|(dst, src)| im2col_plane(src, dst, g, t));
-}
-
-thread_local! {
-    static COL_F32: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-    static COL_F64: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
-}
-
-/// Runs `f` with this thread's reusable scratch buffer of `len` elements (contents undefined:
-/// every caller overwrites what it reads). Other float types get a fresh buffer.
-fn with_scratch<T: Real, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
-    fn run<U: Copy + Default, R>(
-        cell: &RefCell<Vec<U>>,
-        len: usize,
-        f: impl FnOnce(&mut [U]) -> R,
-    ) -> R {
-        let mut buf = cell.take();
-        if buf.len() < len {
-            buf = vec![U::default(); len];
-        }
-        let r = f(&mut buf[..len]);
-        cell.replace(buf);
-        r
+/// Runs `f(b, x_b)` for every batch element of a pointwise convolution, whose `col_b` is the input.
+fn for_each_pointwise<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
+    debug_assert!(g.is_pointwise());
+    for (b, x_b) in x.chunks_exact(g.ci * g.in_plane()).enumerate() {
+        f(b, x_b);
     }
-    let id = TypeId::of::<T>();
-    if id == TypeId::of::<f32>() {
-        COL_F32.with(|c| {
-            run(c, len, |b: &mut [f32]| {
-                // SAFETY: T is f32 (checked above), so the slice's type is unchanged.
-                let b = unsafe { &mut *(b as *mut [f32] as *mut [T]) };
-                f(b)
-            })
-        })
-    } else if id == TypeId::of::<f64>() {
-        COL_F64.with(|c| {
-            run(c, len, |b: &mut [f64]| {
-                // SAFETY: T is f64 (checked above).
-                let b = unsafe { &mut *(b as *mut [f64] as *mut [T]) };
-                f(b)
-            })
-        })
-    } else {
-        f(&mut vec![T::ZERO; len])
-    }
-}
-
-/// Runs `f(b, col_b)` for every batch element, with `col_b` built by im2col (or the input
-/// itself for a pointwise convolution).
-fn for_each_col<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
-    let in_b = g.ci * g.in_plane();
-    if g.is_pointwise() {
-        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
-            f(b, x_b);
-        }
-        return;
-    }
-    let t = Tables::new(g);
-    with_scratch(g.k() * g.p(), |col: &mut [T]| {
-        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
-            im2col(x_b, col, g, &t);
-            f(b, col);
-        }
-    });
 }
 
 /// Forward: `x` `[b, ci, h, w]`, `w` `[co, ci, kh, kw]`, optional bias `[co]`, to
@@ -265,21 +231,25 @@ pub(crate) fn forward<T: Real>(
         return out;
     }
     let w_mat = View::row_major(w, g.co, k);
-    for_each_col(x, g, |b, col| {
-        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
-        if let Some(bias) = bias {
-            for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
-                plane.fill(v);
+    if !g.is_pointwise() {
+        forward_tiled(x, w_mat, bias, g, &mut out);
+    } else {
+        for_each_pointwise(x, g, |b, col| {
+            let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+            if let Some(bias) = bias {
+                for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
+                    plane.fill(v);
+                }
             }
-        }
-        matmul(
-            out_b,
-            w_mat,
-            View::row_major(col, k, p),
-            bias.is_some(),
-            T::ONE,
-        );
-    });
+            matmul(
+                out_b,
+                w_mat,
+                View::row_major(col, k, p),
+                bias.is_some(),
+                T::ONE,
+            );
+        });
+    }
     if elu {
         out.par_chunks_mut(1 << 14).for_each(|c| {
             for v in c {
@@ -290,6 +260,69 @@ pub(crate) fn forward<T: Real>(
         });
     }
     out
+}
+
+/// Output rows per im2col tile: about 256 KiB of f32 columns, so that a tile stays in the core's L2
+/// cache between im2col and the GEMM that reads it (the whole `K × P` matrix of a full-resolution
+/// layer is tens of MB).
+fn tile_rows(g: &ConvGeometry) -> usize {
+    (65536 / (g.k() * g.wo()).max(1)).clamp(1, g.ho().max(1))
+}
+
+/// The forward over tiles of output rows, in parallel: each task builds its tile's columns and
+/// multiplies them on its own thread, then the tiles are copied into `out`.
+fn forward_tiled<T: Real>(
+    x: &[T],
+    w_mat: View<'_, T>,
+    bias: Option<&[T]>,
+    g: &ConvGeometry,
+    out: &mut [T],
+) {
+    let (k, p, wo, in_b) = (g.k(), g.p(), g.wo(), g.ci * g.in_plane());
+    let t = Tables::new(g);
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let tiles: Vec<Vec<T>> = tasks
+        .par_iter()
+        .map_init(Vec::new, |col: &mut Vec<T>, &(b, i)| {
+            let oy = i * rows..((i + 1) * rows).min(g.ho());
+            let pt = oy.len() * wo;
+            col.resize(k * pt, T::ZERO);
+            let x_b = &x[b * in_b..(b + 1) * in_b];
+            let per_ci = g.kh * g.kw * pt;
+            for (dst, src) in col
+                .chunks_exact_mut(per_ci)
+                .zip(x_b.chunks_exact(g.in_plane()))
+            {
+                im2col_plane_rows(src, dst, g, &t, oy.clone());
+            }
+            let mut o = vec![T::ZERO; g.co * pt];
+            if let Some(bias) = bias {
+                for (plane, &v) in o.chunks_exact_mut(pt).zip(bias) {
+                    plane.fill(v);
+                }
+            }
+            matmul_serial(
+                &mut o,
+                w_mat,
+                View::row_major(col, k, pt),
+                bias.is_some(),
+                T::ONE,
+            );
+            o
+        })
+        .collect();
+    for (&(b, i), tile) in tasks.iter().zip(&tiles) {
+        let p0 = i * rows * wo;
+        let pt = tile.len() / g.co;
+        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+        for (dst, src) in out_b.chunks_exact_mut(p).zip(tile.chunks_exact(pt)) {
+            dst[p0..p0 + pt].copy_from_slice(src);
+        }
+    }
 }
 
 /// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:
@@ -322,23 +355,73 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
     out
 }
 
-/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`.
+/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows
+/// in parallel (each task accumulates its own partial sum; the partials are added at the end).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     let mut dw = vec![T::ZERO; g.co * k];
     if p == 0 {
         return dw;
     }
-    for_each_col(x, g, |b, col| {
-        let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
-        matmul(
-            &mut dw,
-            View::row_major(dy_b, g.co, p),
-            View::row_major(col, k, p).t(),
-            b > 0,
+    if g.is_pointwise() {
+        for_each_pointwise(x, g, |b, col| {
+            let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
+            matmul(
+                &mut dw,
+                View::row_major(dy_b, g.co, p),
+                View::row_major(col, k, p).t(),
+                b > 0,
+                T::ONE,
+            );
+        });
+        return dw;
+    }
+    let (wo, in_b) = (g.wo(), g.ci * g.in_plane());
+    let t = Tables::new(g);
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let partial = |(mut acc, mut col): (Vec<T>, Vec<T>), &(b, i): &(usize, usize)| {
+        let oy = i * rows..((i + 1) * rows).min(g.ho());
+        let (p0, pt) = (oy.start * wo, oy.len() * wo);
+        col.resize(k * pt, T::ZERO);
+        let x_b = &x[b * in_b..(b + 1) * in_b];
+        let per_ci = g.kh * g.kw * pt;
+        for (dst, src) in col
+            .chunks_exact_mut(per_ci)
+            .zip(x_b.chunks_exact(g.in_plane()))
+        {
+            im2col_plane_rows(src, dst, g, &t, oy.clone());
+        }
+        let dy_b = &grad[b * g.co * p + p0..(b + 1) * g.co * p];
+        let dy_tile = View {
+            data: dy_b,
+            rows: g.co,
+            cols: pt,
+            rs: p,
+            cs: 1,
+        };
+        matmul_serial(
+            &mut acc,
+            dy_tile,
+            View::row_major(&col, k, pt).t(),
+            true,
             T::ONE,
         );
-    });
+        (acc, col)
+    };
+    let sums: Vec<Vec<T>> = tasks
+        .par_iter()
+        .fold(|| (vec![T::ZERO; g.co * k], Vec::new()), partial)
+        .map(|(acc, _)| acc)
+        .collect();
+    for s in sums {
+        for (d, v) in dw.iter_mut().zip(s) {
+            *d += v;
+        }
+    }
     dw
 }
 
@@ -356,16 +439,60 @@ pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<
         }
         return dx;
     }
+    // Tiles of output rows in parallel: each multiplies its columns into a local dcol and adds them
+    // onto a local band of input rows (bands of neighbouring tiles overlap); the bands are then added
+    // into dx one after the other.
+    let (wo, ip) = (g.wo(), g.in_plane());
     let t = Tables::new(g);
-    with_scratch(k * p, |dcol: &mut [T]| {
-        for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
-            matmul(dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
-            let rows = g.kh * g.kw * p;
-            dx_b.par_chunks_mut(g.in_plane())
-                .zip(dcol.par_chunks(rows))
-                .for_each(|(plane, src)| col2im_plane(src, plane, g, &t));
+    let rows = tile_rows(g);
+    let n_tiles = g.ho().div_ceil(rows);
+    let tasks: Vec<(usize, usize)> = (0..g.b)
+        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
+        .collect();
+    let bands: Vec<(usize, Vec<T>)> = tasks
+        .par_iter()
+        .map_init(Vec::new, |dcol: &mut Vec<T>, &(b, i)| {
+            let oy = i * rows..((i + 1) * rows).min(g.ho());
+            let (p0, pt) = (oy.start * wo, oy.len() * wo);
+            let src_rows = t.rows.iter().flat_map(|r| r[oy.clone()].iter().flatten());
+            let (r0, r1) = src_rows.fold((usize::MAX, 0), |(a, z), &r| (a.min(r), z.max(r + 1)));
+            if r0 >= r1 {
+                return (0, Vec::new());
+            }
+            dcol.resize(k * pt, T::ZERO);
+            let dy_b = &grad[b * g.co * p + p0..(b + 1) * g.co * p];
+            let dy_tile = View {
+                data: dy_b,
+                rows: g.co,
+                cols: pt,
+                rs: p,
+                cs: 1,
+            };
+            matmul_serial(dcol, wt, dy_tile, false, T::ONE);
+            let band_plane = (r1 - r0) * g.w;
+            let mut band = vec![T::ZERO; g.ci * band_plane];
+            let per_ci = g.kh * g.kw * pt;
+            for (dst, src) in band
+                .chunks_exact_mut(band_plane)
+                .zip(dcol.chunks_exact(per_ci))
+            {
+                col2im_plane_rows(src, dst, g, &t, oy.clone(), r0);
+            }
+            (r0, band)
+        })
+        .collect();
+    for (&(b, _), (r0, band)) in tasks.iter().zip(&bands) {
+        if band.is_empty() {
+            continue;
         }
-    });
+        let dx_b = &mut dx[b * in_b..(b + 1) * in_b];
+        let band_plane = band.len() / g.ci;
+        for (plane, src) in dx_b.chunks_exact_mut(ip).zip(band.chunks_exact(band_plane)) {
+            for (d, &v) in plane[r0 * g.w..r0 * g.w + band_plane].iter_mut().zip(src) {
+                *d += v;
+            }
+        }
+    }
     dx
 }
 
