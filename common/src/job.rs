@@ -23,6 +23,7 @@ pub fn synthetic_config(spec: &JobSpec) -> SyntheticConfig {
         width: d.width,
         height: d.height,
         seed: d.data_seed,
+        test_drives: d.test_drives,
         ..SyntheticConfig::default()
     }
 }

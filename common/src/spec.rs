@@ -134,6 +134,10 @@ pub struct DatasetSpec {
     /// validation drive (with two: drive 1 is the test drive, drive 0 is split 85/15 into train/val).
     #[serde(default = "default_drives")]
     pub drives: usize,
+    /// Synthetic, with three or more drives: how many of the last drives are held out for the test list
+    /// (the drive before them is the validation drive).
+    #[serde(default = "default_test_drives")]
+    pub test_drives: usize,
     /// Synthetic: frames per drive.
     #[serde(default = "default_frames_per_drive")]
     pub frames_per_drive: usize,
@@ -346,6 +350,9 @@ fn default_height() -> usize {
 fn default_drives() -> usize {
     4
 }
+fn default_test_drives() -> usize {
+    1
+}
 fn default_frames_per_drive() -> usize {
     60
 }
@@ -470,6 +477,44 @@ fn default_unsup_branch() -> BranchSpec {
     }
 }
 
+/// Parse errors of unknown variants and wrong types say what is wrong and on which line, but not the key:
+/// read the key (with its table) off that line of the spec.
+pub fn name_the_field(text: &str, e: SpecError) -> SpecError {
+    if e.field != "<spec>" {
+        return e;
+    }
+    let line_no = e
+        .message
+        .rsplit_once("(line ")
+        .and_then(|(_, rest)| rest.strip_suffix(')'))
+        .and_then(|n| n.parse::<usize>().ok());
+    let Some(line_no) = line_no else {
+        return e;
+    };
+    let mut table = String::new();
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+        }
+        if i + 1 == line_no {
+            if let Some((key, _)) = t.split_once('=') {
+                let key = key.trim().trim_matches('"');
+                if !key.is_empty() && !t.starts_with('[') {
+                    let field = if table.is_empty() {
+                        key.to_string()
+                    } else {
+                        format!("{table}.{key}")
+                    };
+                    return SpecError::new(field, e.message);
+                }
+            }
+            break;
+        }
+    }
+    e
+}
+
 macro_rules! impl_default_from_serde {
     ($($t:ty),*) => {$(
         impl Default for $t {
@@ -545,6 +590,15 @@ impl JobSpec {
             DataSource::Synthetic => {
                 if d.drives == 0 || d.drives > 1000 {
                     return Err(e("dataset.drives", "must be between 1 and 1000"));
+                }
+                if d.test_drives == 0 || (d.drives >= 3 && d.test_drives + 2 > d.drives) {
+                    return Err(e(
+                        "dataset.test_drives",
+                        format!(
+                            "{} with {} drives: must be at least 1 and leave one validation and one training drive (at most drives − 2)",
+                            d.test_drives, d.drives
+                        ),
+                    ));
                 }
                 if d.frames_per_drive < 5 || d.frames_per_drive > 100_000 {
                     return Err(e(

@@ -213,6 +213,7 @@ fn same_arguments_give_byte_identical_files() {
         height: 24,
         seed: 3,
         lidar_azimuth_step_deg: 0.5,
+        test_drives: 1,
     };
     let a = all_files(write(&cfg).path());
     let b = all_files(write(&cfg).path());
@@ -240,6 +241,7 @@ fn missing_and_corrupt_files_are_reported_with_their_paths() {
         height: 24,
         seed: 1,
         lidar_azimuth_step_deg: 0.5,
+        test_drives: 1,
     };
     let dir = write(&cfg);
     let root = dir.path();
@@ -306,6 +308,7 @@ fn jpeg_images_load_and_missing_masks_are_optional() {
         height: 24,
         seed: 2,
         lidar_azimuth_step_deg: 0.5,
+        test_drives: 1,
     };
     let dir = write(&cfg);
     let root = dir.path();

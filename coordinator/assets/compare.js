@@ -6,6 +6,7 @@
   const { el, num } = MDD;
   const params = new URLSearchParams(location.search);
   const jobs = params.get('jobs') || '';
+  const sweep = params.get('sweep') || '';
   const select = document.getElementById('branch');
   select.value = params.get('branch') || 'final';
   select.addEventListener('change', () => {
@@ -13,7 +14,35 @@
     history.replaceState(null, '', `?${params}`);
     load();
   });
-  document.getElementById('what').textContent = jobs ? jobs.split(',').join(', ') : 'every job';
+  document.getElementById('what').textContent = jobs ? jobs.split(',').join(', ') : sweep ? `jobs of sweep ${sweep}` : 'every job';
+
+  function renderSweeps(c) {
+    const links = c.sweeps.map((s) => el('a', { href: `/compare?sweep=${encodeURIComponent(s)}`, class: s === sweep ? 'current' : '' }, s));
+    MDD.fill(document.getElementById('sweeps'), links.length ? [el('span', { class: 'muted' }, 'sweeps: '), links] : []);
+  }
+
+  function renderSummary(c) {
+    const panel = document.getElementById('sweep-panel');
+    if (!c.summary) { panel.hidden = true; return; }
+    panel.hidden = false;
+    document.getElementById('sweep-name').textContent = sweep;
+    const cols = c.columns.filter(([k]) => k !== 'aurg');
+    const t = document.getElementById('summary');
+    const head = el('tr', {}, el('th', {}, 'row'), el('th', {}, 'branch'), el('th', { class: 'num' }, 'seeds'),
+      cols.map(([k, lower]) => el('th', { class: 'num' }, `${k} ${lower ? '↓' : '↑'}`)));
+    const rows = c.summary.map((l) => el('tr', {},
+      el('td', { 'data-label': 'row' }, l.row),
+      el('td', { 'data-label': 'branch' }, MDD.branch(l.branch)),
+      el('td', { class: 'num', 'data-label': 'seeds' }, String(l.seeds.length)),
+      cols.map(([k, lower]) => {
+        const s = l.stats[k];
+        const best = l.best.includes(k);
+        return el('td', { class: `num${best ? ' best' : ''}`, 'data-label': `${k} ${lower ? '↓' : '↑'}` },
+          s ? el('span', {}, `${num(s.mean)} ± ${num(s.sd, 2)}`, best ? el('span', { class: 'star' }, ' ★') : null) : '—');
+      })));
+    if (rows.length === 0) MDD.fill(t, el('tbody', {}, el('tr', {}, el('td', { class: 'empty' }, 'No results yet.'))));
+    else MDD.fill(t, el('thead', {}, head), el('tbody', {}, rows));
+  }
 
   function render(c) {
     const t = document.getElementById('table');
@@ -36,8 +65,11 @@
   async function load() {
     clearTimeout(timer);
     try {
-      const q = new URLSearchParams({ jobs, branch: select.value });
-      const busy = render(await MDD.api(`/api/compare?${q}`));
+      const q = new URLSearchParams({ jobs, sweep, branch: select.value });
+      const c = await MDD.api(`/api/compare?${q}`);
+      renderSweeps(c);
+      renderSummary(c);
+      const busy = render(c);
       MDD.setLive(true, `updated ${new Date().toLocaleTimeString()}`);
       if (busy) timer = setTimeout(load, 5000);
     } catch (e) {

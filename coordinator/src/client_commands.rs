@@ -1,6 +1,7 @@
 //! The client commands (`submit`, `jobs`, `status`, `watch`, `cancel`, `export`): gRPC calls to a running
 //! coordinator, printed for people.
 
+use crate::sweep_report::{Split, SweepReport};
 use anyhow::{bail, Context};
 use common::auth::{with_token, AuthChannel, Token};
 use common::pb;
@@ -67,16 +68,55 @@ fn pb_branch(b: Branch) -> i32 {
     }
 }
 
-/// Submit a job file; prints the job id on stdout.
+/// Submit a job file, or a sweep file (one with a `[sweep]` table); prints the job id(s) on stdout, one per
+/// line.
 pub async fn submit(url: &str, file: &Path) -> anyhow::Result<()> {
-    let spec_toml = std::fs::read_to_string(file)
+    let text = std::fs::read_to_string(file)
         .with_context(|| format!("cannot read job file {}", file.display()))?;
     let mut c = connect(url).await?;
+    if common::sweep::is_sweep(&text) {
+        let r = c
+            .submit_sweep(pb::SubmitSweepRequest { sweep_toml: text })
+            .await
+            .map_err(|s| refused(&format!("sweep {}", file.display()), s))?
+            .into_inner();
+        eprintln!(
+            "sweep {}: {} jobs queued; results with `coordinator report {}`, on the dashboard at /compare?sweep={}",
+            r.sweep,
+            r.job_ids.len(),
+            r.sweep,
+            r.sweep
+        );
+        for id in r.job_ids {
+            println!("{id}");
+        }
+        return Ok(());
+    }
     let r = c
-        .submit_job(pb::SubmitJobRequest { spec_toml })
+        .submit_job(pb::SubmitJobRequest { spec_toml: text })
         .await
         .map_err(|s| refused(&format!("job {}", file.display()), s))?;
     println!("{}", r.into_inner().job_id);
+    Ok(())
+}
+
+/// Print a sweep's results (Markdown table, or JSON).
+pub async fn report(url: &str, sweep: &str, split: Split, json: bool) -> anyhow::Result<()> {
+    let mut c = connect(url).await?;
+    let jobs = c
+        .list_jobs(pb::ListJobsRequest {})
+        .await
+        .map_err(|s| refused("listing jobs", s))?
+        .into_inner()
+        .jobs;
+    let Some(report) = SweepReport::build(sweep, &jobs, split) else {
+        bail!("no job belongs to a sweep named '{sweep}' (`coordinator jobs` lists the jobs)");
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.markdown());
+    }
     Ok(())
 }
 

@@ -45,7 +45,7 @@ pub struct DemoArgs {
 }
 
 /// Child processes killed when dropped, so that an error or Ctrl-C never leaves workers behind.
-struct Workers(Vec<(String, Child)>);
+pub(crate) struct Workers(pub(crate) Vec<(String, Child)>);
 
 impl Drop for Workers {
     fn drop(&mut self) {
@@ -57,7 +57,7 @@ impl Drop for Workers {
 }
 
 impl Workers {
-    fn check_alive(&mut self) -> anyhow::Result<()> {
+    pub(crate) fn check_alive(&mut self) -> anyhow::Result<()> {
         for (name, c) in &mut self.0 {
             if let Some(status) = c.try_wait()? {
                 bail!("the {name} worker exited ({status}); its log is in the output above");
@@ -67,7 +67,7 @@ impl Workers {
     }
 }
 
-fn worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
+pub(crate) fn worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
@@ -85,7 +85,7 @@ fn worker_binary(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
-fn spawn_worker(
+pub(crate) fn spawn_worker(
     bin: &Path,
     branch: &str,
     url: &str,

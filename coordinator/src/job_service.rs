@@ -107,6 +107,14 @@ impl JobService for JobApi {
         Ok(Response::new(pb::SubmitJobResponse { job_id }))
     }
 
+    async fn submit_sweep(
+        &self,
+        req: Request<pb::SubmitSweepRequest>,
+    ) -> Result<Response<pb::SubmitSweepResponse>, Status> {
+        let (sweep, job_ids) = self.core.submit_sweep(&req.into_inner().sweep_toml)?;
+        Ok(Response::new(pb::SubmitSweepResponse { sweep, job_ids }))
+    }
+
     async fn get_job(
         &self,
         req: Request<pb::GetJobRequest>,

@@ -6,7 +6,8 @@ use crate::records::{
     PerBranch,
 };
 use crate::state::Coordinator;
-use common::spec::{JobSpec, SpecError};
+use common::spec::{name_the_field, JobSpec};
+use common::sweep::{Sweep, SweepJob, SweepMember};
 
 /// A job with what the registry and the checkpoint index add to its record.
 #[derive(Clone, Debug)]
@@ -19,50 +20,56 @@ pub struct JobView {
     pub latest_pair: Option<CheckpointPair>,
 }
 
-/// Parse errors of unknown variants and wrong types say what is wrong and on which line, but not the key:
-/// read the key (with its table) off that line of the spec.
-fn name_the_field(text: &str, e: SpecError) -> SpecError {
-    if e.field != "<spec>" {
-        return e;
-    }
-    let line_no = e
-        .message
-        .rsplit_once("(line ")
-        .and_then(|(_, rest)| rest.strip_suffix(')'))
-        .and_then(|n| n.parse::<usize>().ok());
-    let Some(line_no) = line_no else {
-        return e;
-    };
-    let mut table = String::new();
-    for (i, line) in text.lines().enumerate() {
-        let t = line.trim();
-        if t.starts_with('[') {
-            table = t.trim_matches(|c| c == '[' || c == ']').trim().to_string();
-        }
-        if i + 1 == line_no {
-            if let Some((key, _)) = t.split_once('=') {
-                let key = key.trim().trim_matches('"');
-                if !key.is_empty() && !t.starts_with('[') {
-                    let field = if table.is_empty() {
-                        key.to_string()
-                    } else {
-                        format!("{table}.{key}")
-                    };
-                    return SpecError::new(field, e.message);
-                }
-            }
-            break;
-        }
-    }
-    e
-}
-
 impl Coordinator {
     /// Parse and validate a spec and store it as a queued job; returns the job id. An invalid spec is refused
     /// with the field at fault, and nothing is stored.
     pub fn submit(&self, spec_toml: &str) -> Result<String, CoordError> {
         let spec = JobSpec::from_toml(spec_toml).map_err(|e| name_the_field(spec_toml, e))?;
         spec.validate(&self.config.data_roots)?;
+        let id = self.queue_job(&spec, None)?;
+        let mut reg = self.registry();
+        self.schedule(&mut reg)?;
+        Ok(id)
+    }
+
+    /// Parse a sweep file, validate every job it expands to, and queue them all (row-major, so that the
+    /// first seeds of all rows are not waiting behind one row); returns the sweep's name and the job ids. A
+    /// bad row refuses the whole sweep and nothing is stored; so does a sweep name already in use.
+    pub fn submit_sweep(&self, sweep_toml: &str) -> Result<(String, Vec<String>), CoordError> {
+        let sweep = Sweep::from_toml(sweep_toml, &self.config.data_roots)?;
+        {
+            let reg = self.registry();
+            if reg
+                .jobs
+                .values()
+                .any(|j| j.sweep.as_ref().is_some_and(|m| m.sweep == sweep.name))
+            {
+                return Err(CoordError::Invalid(format!(
+                    "a sweep named '{}' was already submitted; give this one another sweep.name",
+                    sweep.name
+                )));
+            }
+        }
+        // Interleave seeds: every row's first seed, then every row's second, so that a partial run of the
+        // sweep already has one result per row.
+        let mut order: Vec<&SweepJob> = sweep.jobs.iter().collect();
+        order.sort_by_key(|j| {
+            let seed_rank = sweep.seeds.iter().position(|s| *s == j.member.seed);
+            let row_rank = sweep.rows.iter().position(|(r, _)| *r == j.member.row);
+            (seed_rank, row_rank)
+        });
+        let mut ids = Vec::with_capacity(order.len());
+        for job in order {
+            ids.push(self.queue_job(&job.spec, Some(job.member.clone()))?);
+        }
+        tracing::info!(sweep = %sweep.name, jobs = ids.len(), rows = sweep.rows.len(), seeds = sweep.seeds.len(), "sweep submitted");
+        let mut reg = self.registry();
+        self.schedule(&mut reg)?;
+        Ok((sweep.name, ids))
+    }
+
+    /// Store a validated spec as a queued job.
+    fn queue_job(&self, spec: &JobSpec, sweep: Option<SweepMember>) -> Result<String, CoordError> {
         let id = format!("job-{:06}", self.store.next_id()?);
         let now = now_ms();
         let mut job = JobRecord {
@@ -81,12 +88,11 @@ impl Coordinator {
             progress: PerBranch::default(),
             last_val: PerBranch::default(),
             test: PerBranch::default(),
+            sweep,
         };
         self.persist_job(&mut job)?;
         tracing::info!(job = %id, name = %spec.name, kind = spec.kind.as_str(), steps = spec.schedule.steps, "job submitted");
-        let mut reg = self.registry();
-        reg.jobs.insert(id.clone(), job);
-        self.schedule(&mut reg)?;
+        self.registry().jobs.insert(id.clone(), job);
         Ok(id)
     }
 

@@ -28,6 +28,8 @@ pub mod serve;
 pub mod sled_store;
 pub mod state;
 pub mod store;
+pub mod sweep_report;
+pub mod sweep_run;
 pub mod wire;
 pub mod worker_service;
 pub mod workers;

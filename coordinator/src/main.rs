@@ -39,12 +39,28 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Run the coordinator: gRPC (jobs, workers), HTTP (health, dashboard), store and scheduler.
     Serve(ServeArgs),
-    /// Submit a job file (TOML); prints the job id.
+    /// Submit a job file, or a sweep file (a `[sweep]` table, a `[base]` spec and `[[row]]`s); prints the
+    /// job id(s).
     Submit {
         file: PathBuf,
         #[command(flatten)]
         conn: Connection,
     },
+    /// Print a sweep's results: per row and branch, every metric's mean ± sd over seeds.
+    Report {
+        sweep: String,
+        /// `test` (the held-out drives) or `val` (what to choose hyperparameters on).
+        #[arg(long, value_enum, default_value = "test")]
+        split: mdd_coordinator::sweep_report::Split,
+        /// JSON instead of a Markdown table.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Run a sweep file end to end on this machine: a coordinator, N sup/unsup worker pairs, every job of
+    /// the sweep, then its report.
+    Sweep(mdd_coordinator::sweep_run::SweepArgs),
     /// List jobs.
     Jobs {
         #[command(flatten)]
@@ -131,7 +147,7 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     // The demo keeps its terminal for the progress bar: warnings only unless RUST_LOG says otherwise.
-    let default_filter = if matches!(cli.command, Command::Demo(_)) {
+    let default_filter = if matches!(cli.command, Command::Demo(_) | Command::Sweep(_)) {
         "warn"
     } else {
         "info"
@@ -168,6 +184,13 @@ fn main() -> anyhow::Result<()> {
             Command::Submit { file, conn } => {
                 client_commands::submit(&conn.coordinator, &file).await
             }
+            Command::Report {
+                sweep,
+                split,
+                json,
+                conn,
+            } => client_commands::report(&conn.coordinator, &sweep, split, json).await,
+            Command::Sweep(a) => mdd_coordinator::sweep_run::run(a).await,
             Command::Jobs { conn } => client_commands::jobs(&conn.coordinator).await,
             Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
             Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,

@@ -4,6 +4,7 @@
 //! (connections, timers), so any store can keep them and a dashboard can read them.
 
 use common::spec::{Branch, JobKind};
+use common::sweep::SweepMember;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -134,6 +135,9 @@ pub struct JobRecord {
     pub last_val: PerBranch<EvalRecord>,
     /// The final test evaluation per branch.
     pub test: PerBranch<EvalRecord>,
+    /// The sweep, row and seed this job was queued by; `None` for a job submitted alone.
+    #[serde(default)]
+    pub sweep: Option<SweepMember>,
 }
 
 impl JobRecord {

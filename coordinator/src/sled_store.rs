@@ -227,6 +227,7 @@ mod tests {
             progress: PerBranch::default(),
             last_val: PerBranch::default(),
             test: PerBranch::default(),
+            sweep: None,
         }
     }
 

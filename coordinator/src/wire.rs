@@ -185,6 +185,11 @@ pub fn job_status(v: &JobView) -> pb::JobStatus {
         latest_pair: v.latest_pair.as_ref().map(pair_to_pb),
         checkpoints: v.checkpoints.iter().map(checkpoint_to_pb).collect(),
         spec_toml: r.spec_toml.clone(),
+        sweep: r.sweep.as_ref().map(|m| pb::SweepMember {
+            sweep: m.sweep.clone(),
+            row: m.row.clone(),
+            seed: m.seed,
+        }),
     }
 }
 

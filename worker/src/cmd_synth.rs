@@ -34,6 +34,9 @@ pub struct SynthArgs {
     /// LiDAR azimuth step in degrees (0.17 = HDL-64E at 10 Hz, as in KITTI).
     #[arg(long, default_value_t = 0.17)]
     pub lidar_azimuth_step: f64,
+    /// With three or more drives: how many of the last drives are the test list.
+    #[arg(long, default_value_t = 1)]
+    pub test_drives: usize,
 }
 
 pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
@@ -44,6 +47,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         height: args.height,
         seed: args.seed,
         lidar_azimuth_step_deg: args.lidar_azimuth_step,
+        test_drives: args.test_drives,
     };
     cfg.validate().context("invalid synth arguments")?;
     let total = (cfg.drives * cfg.frames_per_drive) as u64;

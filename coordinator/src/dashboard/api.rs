@@ -175,9 +175,12 @@ pub async fn workers(State(dash): Dash) -> Json<Vec<WorkerSummary>> {
 
 #[derive(Deserialize)]
 pub struct CompareQuery {
-    /// Comma-separated job ids; none = every job.
+    /// Comma-separated job ids; none = every job (or every job of `sweep`).
     #[serde(default)]
     pub jobs: String,
+    /// A sweep's name: its jobs, with the per-row summary over seeds.
+    #[serde(default)]
+    pub sweep: String,
     #[serde(default)]
     pub branch: String,
 }
@@ -187,7 +190,8 @@ pub async fn compare(
     Query(q): Query<CompareQuery>,
 ) -> Result<Json<Comparison>, ApiError> {
     let choice: BranchChoice = q.branch.parse().map_err(ApiError::bad_request)?;
-    let records: Vec<JobRecord> = {
+    let sweep = q.sweep.trim();
+    let (records, sweeps): (Vec<JobRecord>, Vec<String>) = {
         let reg = dash.core.registry();
         let ids: Vec<&str> = q
             .jobs
@@ -195,13 +199,35 @@ pub async fn compare(
             .map(str::trim)
             .filter(|s| !s.is_empty())
             .collect();
-        if ids.is_empty() {
-            reg.jobs.values().cloned().collect()
-        } else {
+        let sweeps: std::collections::BTreeSet<String> = reg
+            .jobs
+            .values()
+            .filter_map(|j| j.sweep.as_ref().map(|m| m.sweep.clone()))
+            .collect();
+        let records = if !ids.is_empty() {
             ids.iter()
                 .map(|id| reg.job(id).cloned())
                 .collect::<Result<_, _>>()?
-        }
+        } else if !sweep.is_empty() {
+            let of_sweep: Vec<JobRecord> = reg
+                .jobs
+                .values()
+                .filter(|j| j.sweep.as_ref().is_some_and(|m| m.sweep == sweep))
+                .cloned()
+                .collect();
+            if of_sweep.is_empty() {
+                return Err(ApiError::not_found(format!("no sweep named '{sweep}'")));
+            }
+            of_sweep
+        } else {
+            reg.jobs.values().cloned().collect()
+        };
+        (records, sweeps.into_iter().collect())
     };
-    Ok(Json(compare::compare(&records, choice)))
+    let mut c = compare::compare(&records, choice);
+    if !sweep.is_empty() {
+        c.summary = Some(compare::sweep_summary(&records));
+    }
+    c.sweeps = sweeps;
+    Ok(Json(c))
 }

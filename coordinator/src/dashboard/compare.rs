@@ -5,6 +5,7 @@
 
 use crate::records::{EvalRecord, EvalSplit, JobRecord};
 use common::spec::Branch;
+use common::sweep::{summarise, MemberResult, SummaryLine};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -63,6 +64,37 @@ pub struct Comparison {
     /// (metric, lower is better).
     pub columns: Vec<(&'static str, bool)>,
     pub rows: Vec<CompareRow>,
+    /// For a sweep: per row and branch, mean ± sd over seeds (test, else newest validation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<Vec<SummaryLine>>,
+    /// Every sweep the coordinator knows, for the page's picker.
+    pub sweeps: Vec<String>,
+}
+
+/// A sweep's jobs grouped by row and branch: each branch's test evaluation (its newest validation while it
+/// has none), mean ± sd over seeds. Rows in submission order.
+pub fn sweep_summary(jobs: &[JobRecord]) -> Vec<SummaryLine> {
+    let mut order: Vec<&JobRecord> = jobs.iter().filter(|j| j.sweep.is_some()).collect();
+    order.sort_by(|a, b| a.id.cmp(&b.id));
+    let mut rows: Vec<String> = Vec::new();
+    let mut results = Vec::new();
+    for j in order {
+        let m = j.sweep.as_ref().expect("filtered on sweep");
+        if !rows.contains(&m.row) {
+            rows.push(m.row.clone());
+        }
+        for &b in j.branches() {
+            if let Some(e) = j.test.get(b).or_else(|| j.last_val.get(b)) {
+                results.push(MemberResult {
+                    row: m.row.clone(),
+                    seed: m.seed,
+                    branch: b.as_str().to_string(),
+                    metrics: e.metrics.clone().into_iter().collect(),
+                });
+            }
+        }
+    }
+    summarise(&rows, &results)
 }
 
 /// The branch a row of `job` shows.
@@ -127,6 +159,8 @@ pub fn compare(jobs: &[JobRecord], choice: BranchChoice) -> Comparison {
     Comparison {
         columns: COLUMNS.to_vec(),
         rows,
+        summary: None,
+        sweeps: Vec::new(),
     }
 }
 
@@ -165,6 +199,7 @@ mod tests {
             progress: PerBranch::default(),
             last_val: PerBranch::default(),
             test: PerBranch::default(),
+            sweep: None,
         }
     }
 

@@ -50,6 +50,13 @@ pub struct SyntheticConfig {
     /// LiDAR azimuth step in degrees (0.17: HDL-64E at 10 Hz, as in KITTI).
     #[serde(default = "default_azimuth_step")]
     pub lidar_azimuth_step_deg: f64,
+    /// Held-out test drives at the end (used when there are at least `test_drives + 2` drives).
+    #[serde(default = "default_test_drives")]
+    pub test_drives: usize,
+}
+
+fn default_test_drives() -> usize {
+    1
 }
 
 impl Default for SyntheticConfig {
@@ -62,6 +69,7 @@ impl Default for SyntheticConfig {
             height: 96,
             seed: 0,
             lidar_azimuth_step_deg: default_azimuth_step(),
+            test_drives: default_test_drives(),
         }
     }
 }
@@ -73,6 +81,12 @@ impl SyntheticConfig {
             return Err(DataError::Config(
                 "synthetic drives must be at least 1".into(),
             ));
+        }
+        if self.test_drives == 0 || (self.drives >= 3 && self.test_drives + 2 > self.drives) {
+            return Err(DataError::Config(format!(
+                "synthetic test_drives is {} with {} drives: at least 1, and with three or more drives at most drives − 2 (one validation and one training drive remain)",
+                self.test_drives, self.drives
+            )));
         }
         if self.frames_per_drive < 5 {
             return Err(DataError::Config(format!(
@@ -105,7 +119,13 @@ impl SyntheticConfig {
 
     /// The split's lines (see [`plan`]).
     pub fn split_lines(&self, split: Split) -> Vec<SplitLine> {
-        plan::split_lines(self.seed, self.drives, self.frames_per_drive, split)
+        plan::split_lines(
+            self.seed,
+            self.drives,
+            self.test_drives,
+            self.frames_per_drive,
+            split,
+        )
     }
 
     /// The drive's scene layout.

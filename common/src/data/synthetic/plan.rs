@@ -2,7 +2,8 @@
 //!
 //! Drive `i` (0-based) is `2011_09_26/2011_09_26_drive_{i+1:04}_sync`. Every split uses the
 //! frames that have both temporal neighbours (1 ..= F − 2). With three or more drives the last
-//! drive is the test split, the one before it validation, the rest training; with two drives,
+//! `test_drives` drives (default 1) are the test split, the one before them validation, the rest
+//! training (so no test or validation scene is seen in training); with two drives,
 //! drive 1 is the test split and drive 0 is cut into its first 85 % (train) and the rest
 //! (validation); with one drive its frames are cut into 70 % train, 15 % validation, 15 % test,
 //! in that order. Train and validation lines take the left or right camera by a seeded coin per
@@ -44,8 +45,15 @@ fn line(seed: u64, drive: usize, frame: usize, split: Split) -> SplitLine {
     }
 }
 
-/// The lines of `split` for `drives` drives of `frames` frames (needs `frames ≥ 5`).
-pub fn split_lines(seed: u64, drives: usize, frames: usize, split: Split) -> Vec<SplitLine> {
+/// The lines of `split` for `drives` drives of `frames` frames (needs `frames ≥ 5`); with three or more
+/// drives the last `test_drives` (1 ..= drives − 2) are the test drives.
+pub fn split_lines(
+    seed: u64,
+    drives: usize,
+    test_drives: usize,
+    frames: usize,
+    split: Split,
+) -> Vec<SplitLine> {
     let usable: Vec<usize> = (1..frames.saturating_sub(1)).collect();
     let n = usable.len();
     let mut out = Vec::new();
@@ -75,15 +83,23 @@ pub fn split_lines(seed: u64, drives: usize, frames: usize, split: Split) -> Vec
                 Split::Test => take(1, 0..n),
             }
         }
-        d => match split {
-            Split::Train => {
-                for drive in 0..d - 2 {
-                    take(drive, 0..n);
+        d => {
+            let t = test_drives.clamp(1, d - 2);
+            let val = d - t - 1;
+            match split {
+                Split::Train => {
+                    for drive in 0..val {
+                        take(drive, 0..n);
+                    }
+                }
+                Split::Val => take(val, 0..n),
+                Split::Test => {
+                    for drive in val + 1..d {
+                        take(drive, 0..n);
+                    }
                 }
             }
-            Split::Val => take(d - 2, 0..n),
-            Split::Test => take(d - 1, 0..n),
-        },
+        }
     }
     out
 }
