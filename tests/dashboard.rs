@@ -390,7 +390,19 @@ fn watch_the_job_page(b: &mut cdp::Browser, cluster: &Cluster, dir: &Path) {
     )
     .unwrap_or_else(|e| panic!("{e}\n{}", cluster.logs()));
 
-    let images = b.eval(LATEST_IMAGES).unwrap();
+    // A newer sample row can replace the images between two evaluations (the job keeps training): read
+    // them again until one reading finds all five loaded.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let images = loop {
+        let v = b.eval(LATEST_IMAGES).unwrap();
+        let all_loaded = v.as_array().is_some_and(|a| {
+            a.len() == 5 && a.iter().all(|i| i["complete"] == true && i["width"].as_u64() > Some(0))
+        });
+        if all_loaded || std::time::Instant::now() > deadline {
+            break v;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     let images = images.as_array().unwrap();
     assert_eq!(images.len(), 5, "{images:?}");
     for (im, kind) in images.iter().zip(KINDS) {
