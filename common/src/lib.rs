@@ -21,5 +21,6 @@ pub mod peer;
 pub mod predict;
 pub mod pretrained;
 pub mod spec;
+pub mod tls;
 pub mod train;
 pub mod viz;
