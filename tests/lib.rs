@@ -85,10 +85,22 @@ pub struct Proc {
 
 impl Proc {
     pub fn spawn(name: &str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Proc> {
+        Proc::spawn_env(name, bin, args, &[], log_dir)
+    }
+
+    /// [`Proc::spawn`] with extra environment variables.
+    pub fn spawn_env(
+        name: &str,
+        bin: &Path,
+        args: &[String],
+        env: &[(String, String)],
+        log_dir: &Path,
+    ) -> anyhow::Result<Proc> {
         let log = log_dir.join(format!("{name}.log"));
         let out = std::fs::File::create(&log)?;
         let child = Command::new(bin)
             .args(args)
+            .envs(env.iter().map(|(k, v)| (k, v)))
             .env("RUST_LOG", "info")
             .env_remove(TOKEN_FILE_ENV)
             .env(TOKEN_ENV, TEST_TOKEN)
@@ -172,12 +184,24 @@ pub fn wait_for<T>(
     }
 }
 
+/// How a cluster's coordinator is started beyond the defaults.
+#[derive(Clone, Debug, Default)]
+pub struct Setup {
+    /// More `coordinator serve` arguments (`--tls-cert`, `--max-rps`, ...), also given at every restart.
+    pub serve_args: Vec<String>,
+    /// Environment of the first coordinator process only (a fault hook), not of restarts.
+    pub first_env: Vec<(String, String)>,
+    /// The CA certificate clients and workers trust: the cluster's URL is then `https://`.
+    pub tls_ca: Option<PathBuf>,
+}
+
 /// A coordinator, its workers and a runtime to talk to them.
 pub struct Cluster {
     pub dir: tempfile::TempDir,
     pub grpc: SocketAddr,
     pub http: SocketAddr,
     pub heartbeat_timeout: String,
+    pub setup: Setup,
     pub coordinator: Proc,
     pub workers: Vec<(Proc, SocketAddr)>,
     pub rt: tokio::runtime::Runtime,
@@ -186,11 +210,23 @@ pub struct Cluster {
 impl Cluster {
     /// Start a coordinator on free ports with a fresh data dir and wait until it is ready.
     pub fn start(heartbeat_timeout: &str) -> anyhow::Result<Cluster> {
+        Cluster::start_with(heartbeat_timeout, Setup::default())
+    }
+
+    /// [`Cluster::start`] with more serve arguments, a first environment or TLS.
+    pub fn start_with(heartbeat_timeout: &str, setup: Setup) -> anyhow::Result<Cluster> {
         let dir = tempfile::tempdir()?;
         let grpc = free_addr();
         let http = free_addr();
-        let args = coordinator_args(grpc, http, dir.path(), heartbeat_timeout);
-        let coordinator = Proc::spawn("coordinator", &binary("coordinator")?, &args, dir.path())?;
+        let mut args = coordinator_args(grpc, http, dir.path(), heartbeat_timeout);
+        args.extend(setup.serve_args.iter().cloned());
+        let coordinator = Proc::spawn_env(
+            "coordinator",
+            &binary("coordinator")?,
+            &args,
+            &setup.first_env,
+            dir.path(),
+        )?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -200,6 +236,7 @@ impl Cluster {
             grpc,
             http,
             heartbeat_timeout: heartbeat_timeout.to_string(),
+            setup,
             coordinator,
             workers: vec![],
             rt,
@@ -211,12 +248,13 @@ impl Cluster {
     /// SIGKILL the coordinator and start it again on the same addresses and data dir, as after a crash.
     pub fn restart_coordinator(&mut self) -> anyhow::Result<()> {
         self.coordinator.kill();
-        let args = coordinator_args(
+        let mut args = coordinator_args(
             self.grpc,
             self.http,
             self.dir.path(),
             &self.heartbeat_timeout,
         );
+        args.extend(self.setup.serve_args.iter().cloned());
         let n = self.restarts();
         self.coordinator = Proc::spawn(
             &format!("coordinator-{n}"),
@@ -254,14 +292,19 @@ impl Cluster {
     }
 
     pub fn url(&self) -> String {
-        format!("http://{}", self.grpc)
+        let scheme = if self.setup.tls_ca.is_some() {
+            "https"
+        } else {
+            "http"
+        };
+        format!("{scheme}://{}", self.grpc)
     }
 
     /// Start a worker of `branch` ("sup" or "unsup") on one thread and wait until it has registered.
     pub fn add_worker(&mut self, branch: &str) -> anyhow::Result<usize> {
         let health = free_addr();
         let n = self.workers.len();
-        let args: Vec<String> = [
+        let mut args: Vec<String> = [
             "--branch",
             branch,
             "--coordinator",
@@ -274,6 +317,9 @@ impl Cluster {
         .iter()
         .map(|s| s.to_string())
         .collect();
+        if let Some(ca) = &self.setup.tls_ca {
+            args.extend(["--tls-ca".to_string(), ca.display().to_string()]);
+        }
         let p = Proc::spawn(
             &format!("worker-{n}-{branch}"),
             &binary("worker")?,
@@ -297,11 +343,9 @@ impl Cluster {
 
     /// A job-service client carrying `token` (None = no authorization header).
     pub fn jobs_with(&self, token: Option<Token>) -> anyhow::Result<JobServiceClient<AuthChannel>> {
-        let url = self.url();
+        let endpoint = self.endpoint()?;
         self.rt.block_on(async move {
-            let ch = tonic::transport::Endpoint::from_shared(url)?
-                .connect()
-                .await?;
+            let ch = endpoint.connect().await?;
             Ok(JobServiceClient::new(with_token(ch, token))
                 .max_decoding_message_size(pb::MAX_MESSAGE_BYTES))
         })
@@ -398,17 +442,36 @@ impl Cluster {
         }
     }
 
+    /// The cluster's gRPC endpoint (over TLS when it has a CA).
+    pub fn endpoint(&self) -> anyhow::Result<tonic::transport::Endpoint> {
+        Ok(common::tls::endpoint(
+            &self.url(),
+            self.setup.tls_ca.as_deref(),
+        )?)
+    }
+
+    /// A worker-service client on a connection of its own, carrying the cluster's token.
+    pub fn worker_client(
+        &self,
+    ) -> anyhow::Result<pb::worker_service_client::WorkerServiceClient<AuthChannel>> {
+        let endpoint = self.endpoint()?;
+        self.rt.block_on(async move {
+            let ch = endpoint.connect().await?;
+            Ok(pb::worker_service_client::WorkerServiceClient::new(
+                with_token(ch, Some(test_token())),
+            ))
+        })
+    }
+
     /// The services the coordinator lists through gRPC server reflection.
     pub fn reflected_services(&self) -> anyhow::Result<Vec<String>> {
         use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
         use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
         use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
         use tonic_reflection::pb::v1::ServerReflectionRequest;
-        let url = self.url();
+        let endpoint = self.endpoint()?;
         self.rt.block_on(async move {
-            let channel = tonic::transport::Channel::from_shared(url)?
-                .connect()
-                .await?;
+            let channel = endpoint.connect().await?;
             let mut c = ServerReflectionClient::new(with_token(channel, Some(test_token())));
             let req = ServerReflectionRequest {
                 host: String::new(),
@@ -431,21 +494,28 @@ impl Cluster {
 
     /// Run the coordinator binary's client command with `args` against this cluster.
     pub fn cli(&self, args: &[&str]) -> anyhow::Result<std::process::Output> {
-        Ok(Command::new(binary("coordinator")?)
-            .args(args)
+        Ok(self.cli_command(args)?.output()?)
+    }
+
+    /// The coordinator binary's client command with `args`, with this cluster's URL, token and CA in its
+    /// environment, to adjust before running it.
+    pub fn cli_command(&self, args: &[&str]) -> anyhow::Result<Command> {
+        let mut c = Command::new(binary("coordinator")?);
+        c.args(args)
             .env("MDD_COORDINATOR", self.url())
             .env_remove(TOKEN_FILE_ENV)
             .env(TOKEN_ENV, TEST_TOKEN)
-            .output()?)
+            .env_remove(common::tls::TLS_CA_ENV);
+        if let Some(ca) = &self.setup.tls_ca {
+            c.env(common::tls::TLS_CA_ENV, ca);
+        }
+        Ok(c)
     }
 
     /// Start the coordinator binary's client command with `args` in the background (stdout captured).
     pub fn cli_spawn(&self, args: &[&str]) -> anyhow::Result<Child> {
-        Ok(Command::new(binary("coordinator")?)
-            .args(args)
-            .env("MDD_COORDINATOR", self.url())
-            .env_remove(TOKEN_FILE_ENV)
-            .env(TOKEN_ENV, TEST_TOKEN)
+        Ok(self
+            .cli_command(args)?
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

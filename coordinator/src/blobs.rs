@@ -44,6 +44,9 @@ pub struct BlobInfo {
 pub struct BlobStore {
     dir: PathBuf,
     temp_counter: AtomicU64,
+    /// The test hook `MDD_FAULT_ABORT_IN_BLOB_WRITE` ([`crate::fault_hook`]): abort the process in the middle
+    /// of the n-th blob begun (1-based; 0 = off).
+    abort_in_write: AtomicU64,
 }
 
 fn io(path: &Path, op: &'static str) -> impl FnOnce(std::io::Error) -> BlobError {
@@ -58,6 +61,7 @@ impl BlobStore {
         let store = BlobStore {
             dir: dir.to_path_buf(),
             temp_counter: AtomicU64::new(0),
+            abort_in_write: AtomicU64::new(0),
         };
         store.remove_stale_temps(dir)?;
         Ok(store)
@@ -76,6 +80,13 @@ impl BlobStore {
             }
         }
         Ok(())
+    }
+
+    /// Arm the crash hook: the process aborts half-way through the first write to the `n`-th blob begun from
+    /// now on (counting from 1), leaving a half-written temp file as a crash would. For the fault tests only.
+    pub fn abort_in_write(&self, n: u64) {
+        let begun = self.temp_counter.load(Ordering::Relaxed);
+        self.abort_in_write.store(begun + n, Ordering::Relaxed);
     }
 
     fn path_of(&self, name: &str) -> Result<PathBuf, BlobError> {
@@ -106,6 +117,7 @@ impl BlobStore {
             .into_owned();
         let temp_path = parent.join(format!(".tmp-{}-{n}-{file_name}", std::process::id()));
         let file = File::create(&temp_path).map_err(io(&temp_path, "create"))?;
+        let abort_mid_write = self.abort_in_write.load(Ordering::Relaxed) == n + 1;
         Ok(PendingBlob {
             name: name.to_string(),
             final_path,
@@ -113,6 +125,7 @@ impl BlobStore {
             file: Some(file),
             hasher: Sha256::new(),
             written: 0,
+            abort_mid_write,
         })
     }
 
@@ -168,6 +181,7 @@ pub struct PendingBlob {
     file: Option<File>,
     hasher: Sha256,
     written: u64,
+    abort_mid_write: bool,
 }
 
 impl PendingBlob {
@@ -176,6 +190,13 @@ impl PendingBlob {
             .file
             .as_mut()
             .expect("a pending blob has its file until commit");
+        if self.abort_mid_write && !bytes.is_empty() {
+            // The crash hook: half of this chunk reaches the temp file, then the process dies.
+            let half = &bytes[..bytes.len().div_ceil(2)];
+            let written = file.write_all(half).and_then(|()| file.sync_data());
+            tracing::error!(path = %self.temp_path.display(), bytes = self.written + half.len() as u64, ok = written.is_ok(), "MDD_FAULT_ABORT_IN_BLOB_WRITE: aborting in the middle of a blob write (test hook)");
+            std::process::abort();
+        }
         file.write_all(bytes)
             .map_err(io(&self.temp_path, "write"))?;
         self.hasher.update(bytes);

@@ -8,28 +8,52 @@ use common::pb::job_service_client::JobServiceClient;
 use common::spec::Branch;
 use sha2::{Digest, Sha256};
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use tokio_stream::StreamExt;
 
-/// A job-service client whose calls carry the service token from the environment.
-pub async fn connect(url: &str) -> anyhow::Result<JobServiceClient<AuthChannel>> {
-    let token = Token::from_env().context("reading the service token")?;
-    connect_with(url, token).await
+/// The CA certificate client commands trust for an `https://` coordinator (`--tls-ca` / `MDD_TLS_CA`), set
+/// once by `main` before any command runs; unset, [`connect`] reads `MDD_TLS_CA` itself.
+static TLS_CA: OnceLock<Option<PathBuf>> = OnceLock::new();
+
+pub fn trust_ca(ca: Option<PathBuf>) {
+    // Set once at start; a second call (none is made) would keep the first value.
+    let _ = TLS_CA.set(ca);
 }
 
+/// A job-service client whose calls carry the service token from the environment, over TLS for an
+/// `https://` URL.
+pub async fn connect(url: &str) -> anyhow::Result<JobServiceClient<AuthChannel>> {
+    let token = Token::from_env().context("reading the service token")?;
+    let ca = TLS_CA
+        .get()
+        .cloned()
+        .unwrap_or_else(common::tls::ca_from_env);
+    connect_tls(url, token, ca.as_deref()).await
+}
+
+/// A plaintext connection (`http://` URLs), as in-process callers use.
 pub async fn connect_with(
     url: &str,
     token: Option<Token>,
 ) -> anyhow::Result<JobServiceClient<AuthChannel>> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
-        .with_context(|| {
-            format!("'{url}' is not a valid coordinator URL (e.g. http://127.0.0.1:50051)")
-        })?
+    connect_tls(url, token, None).await
+}
+
+pub async fn connect_tls(
+    url: &str,
+    token: Option<Token>,
+    ca: Option<&Path>,
+) -> anyhow::Result<JobServiceClient<AuthChannel>> {
+    let hint = if url.starts_with("https://") {
+        "is `coordinator serve` running, with --tls-cert/--tls-key, and is --tls-ca the CA that signed its certificate?"
+    } else {
+        "is `coordinator serve` running? (if it serves TLS, use an https:// URL and --tls-ca)"
+    };
+    let channel = common::tls::endpoint(url, ca)?
         .connect()
         .await
-        .with_context(|| {
-            format!("cannot reach the coordinator at {url}; is `coordinator serve` running?")
-        })?;
+        .with_context(|| format!("cannot reach the coordinator at {url}; {hint}"))?;
     Ok(JobServiceClient::new(with_token(channel, token))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES))

@@ -5,7 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use common::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use common::spec::Branch;
 use mdd_coordinator::auth::RequireToken;
-use mdd_coordinator::{bench_exchange, client_commands, demo, serve, state};
+use mdd_coordinator::{bench_exchange, client_commands, demo, rate_limit, serve, state};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -19,6 +19,9 @@ use std::time::Duration;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Client commands: the CA certificate (PEM) to trust for an https:// coordinator.
+    #[arg(long, global = true, env = common::tls::TLS_CA_ENV)]
+    tls_ca: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -105,6 +108,18 @@ struct ServeArgs {
     /// A worker silent this long is lost and its job pauses (e.g. 15s, 500ms, 2m).
     #[arg(long, default_value = "15s", value_parser = parse_duration)]
     heartbeat_timeout: Duration,
+    /// Serve gRPC over TLS with this certificate chain (PEM; needs --tls-key). Clients then use https://.
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Requests per second each gRPC connection may make (sustained); more get ResourceExhausted.
+    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
+    max_rps: u32,
+    /// Requests each gRPC connection may make at once above --max-rps.
+    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
+    max_burst: u32,
 }
 
 /// `500ms`, `15s`, `2m`, or plain seconds.
@@ -146,6 +161,7 @@ fn main() -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
+    client_commands::trust_ca(cli.tls_ca);
     rt.block_on(async move {
         match cli.command {
             Command::Serve(a) => {
@@ -163,7 +179,17 @@ fn main() -> anyhow::Result<()> {
                     ),
                     (t, _) => t,
                 };
-                serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token)).await
+                let options = serve::ServeOptions {
+                    tls: a
+                        .tls_cert
+                        .zip(a.tls_key)
+                        .map(|(cert, key)| serve::TlsFiles { cert, key }),
+                    rate_limit: rate_limit::RateLimit {
+                        max_rps: a.max_rps,
+                        max_burst: a.max_burst,
+                    },
+                };
+                serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token), options).await
             }
             Command::Submit { file, conn } => {
                 client_commands::submit(&conn.coordinator, &file).await

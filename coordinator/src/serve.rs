@@ -1,15 +1,18 @@
 //! `coordinator serve`: the gRPC services (job, worker, reflection), the HTTP endpoints and the scheduler's
-//! clock over one shared [`Coordinator`], until SIGINT or SIGTERM.
+//! clock over one shared [`Coordinator`], until SIGINT or SIGTERM. gRPC is served over TLS when a certificate
+//! and key are given, and every connection's request rate is limited (a token bucket per connection).
 
 use crate::auth::RequireToken;
 use crate::dashboard::Dashboard;
 use crate::http;
 use crate::job_service::JobApi;
+use crate::rate_limit::{PerConnectionLimit, RateLimit};
 use crate::state::{Config, Coordinator};
 use crate::worker_service::WorkerApi;
 use anyhow::Context;
 use common::pb;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::net::TcpListener;
@@ -21,6 +24,22 @@ const STREAM_WINDOW: u32 = 8 << 20;
 const CONNECTION_WINDOW: u32 = 32 << 20;
 /// HTTP/2 frames of up to 1 MiB instead of 16 KiB: fewer frames per exchange.
 pub const MAX_FRAME: u32 = 1 << 20;
+
+/// The PEM files gRPC is served over TLS with.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// Certificate chain, the server's own certificate first.
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
+
+/// How the gRPC server is exposed, beyond its address and token.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ServeOptions {
+    /// None = plaintext.
+    pub tls: Option<TlsFiles>,
+    pub rate_limit: RateLimit,
+}
 
 /// A coordinator running in this process.
 pub struct Running {
@@ -48,15 +67,35 @@ async fn stopped(mut rx: watch::Receiver<bool>) {
     let _ = rx.wait_for(|stop| *stop).await;
 }
 
-/// Bind both addresses (port 0 picks a free one) and start serving.
+/// Bind both addresses (port 0 picks a free one) and start serving (plaintext, default rate limit).
 pub async fn start(
     config: Config,
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
     auth: RequireToken,
 ) -> anyhow::Result<Running> {
+    start_with(config, grpc_addr, http_addr, auth, ServeOptions::default()).await
+}
+
+/// [`start`] with TLS and rate-limit options.
+pub async fn start_with(
+    config: Config,
+    grpc_addr: SocketAddr,
+    http_addr: SocketAddr,
+    auth: RequireToken,
+    options: ServeOptions,
+) -> anyhow::Result<Running> {
+    // Bad TLS files are reported before anything is opened or bound.
+    let tls = match &options.tls {
+        Some(f) => Some(common::tls::server_config(&f.cert, &f.key)?),
+        None => None,
+    };
+    let abort_in_blob = crate::fault_hook::abort_in_blob_write()?;
     let core = Coordinator::open(config.clone())
         .with_context(|| format!("opening data directory {}", config.data_dir.display()))?;
+    if let Some(n) = abort_in_blob {
+        core.blobs.abort_in_write(n);
+    }
     let grpc_listener = TcpListener::bind(grpc_addr)
         .await
         .with_context(|| format!("binding the gRPC address {grpc_addr}"))?;
@@ -100,11 +139,27 @@ pub async fn start(
     if !auth.enabled() {
         tracing::warn!("authentication is off (--no-auth): anyone who reaches {grpc_addr} can submit jobs and register workers");
     }
-    // Every service, reflection included, behind the bearer-token check.
-    let grpc = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let (Some(tls), Some(files)) = (tls, &options.tls) {
+        builder = builder.tls_config(tls).with_context(|| {
+            format!(
+                "TLS certificate {} and key {}: they do not make a usable server identity (is the key the \
+                 certificate's own?)",
+                files.cert.display(),
+                files.key.display()
+            )
+        })?;
+    }
+    let limit = options.rate_limit;
+    // Every service, reflection included, behind the per-connection rate limit (first, so that a flood of
+    // unauthenticated calls is cut off as cheaply as any other) and then the bearer-token check.
+    let grpc = builder
         .initial_stream_window_size(STREAM_WINDOW)
         .initial_connection_window_size(CONNECTION_WINDOW)
         .max_frame_size(MAX_FRAME)
+        .layer(tonic::service::InterceptorLayer::new(
+            PerConnectionLimit::new(limit),
+        ))
         .layer(tonic::service::InterceptorLayer::new(auth))
         .add_service(reflection)
         .add_service(jobs)
@@ -133,7 +188,7 @@ pub async fn start(
             .context("the HTTP server failed")
     }));
 
-    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), "coordinator serving");
+    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), tls = options.tls.is_some(), max_rps = limit.max_rps, max_burst = limit.max_burst, "coordinator serving");
     Ok(Running {
         core,
         grpc_addr,
@@ -149,10 +204,16 @@ pub async fn serve(
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
     auth: RequireToken,
+    options: ServeOptions,
 ) -> anyhow::Result<()> {
-    let running = start(config, grpc_addr, http_addr, auth).await?;
+    let scheme = if options.tls.is_some() {
+        "https"
+    } else {
+        "http"
+    };
+    let running = start_with(config, grpc_addr, http_addr, auth, options).await?;
     println!(
-        "coordinator: gRPC on {}, dashboard on http://{}/ (metrics on /metrics)",
+        "coordinator: gRPC on {scheme}://{}, dashboard on http://{}/ (metrics on /metrics)",
         running.grpc_addr, running.http_addr
     );
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())

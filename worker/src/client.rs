@@ -7,9 +7,9 @@ use common::pb;
 use common::pb::worker_service_client::WorkerServiceClient;
 use sha2::{Digest, Sha256};
 use std::future::Future;
+use std::path::Path;
 use std::time::{Duration, Instant};
 use tokio_stream::StreamExt;
-use tonic::transport::Endpoint;
 use tonic::{Code, Status};
 
 /// First retry delay; doubled after each failure up to [`MAX_BACKOFF`].
@@ -20,11 +20,9 @@ pub const REPORT_BUDGET: Duration = Duration::from_secs(300);
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
-    #[error("'{url}' is not a valid coordinator URL (e.g. http://127.0.0.1:50051): {source}")]
-    BadUrl {
-        url: String,
-        source: tonic::transport::Error,
-    },
+    /// The URL, the TLS files, or how they go together.
+    #[error(transparent)]
+    Endpoint(#[from] common::tls::TlsError),
     #[error("{what}: {} ({:?})", .status.message(), .status.code())]
     Rpc { what: String, status: Status },
     #[error("{0}")]
@@ -52,14 +50,14 @@ pub struct CoordinatorClient {
 }
 
 impl CoordinatorClient {
-    /// A client that connects on first use and reconnects after failures. Call it inside the tokio runtime
-    /// (the channel's connection task is spawned on it).
-    pub fn new(url: &str, token: Option<Token>) -> Result<CoordinatorClient, ClientError> {
-        let endpoint = Endpoint::from_shared(url.to_string())
-            .map_err(|source| ClientError::BadUrl {
-                url: url.to_string(),
-                source,
-            })?
+    /// A client that connects on first use and reconnects after failures, over TLS trusting `tls_ca` for an
+    /// `https://` URL. Call it inside the tokio runtime (the channel's connection task is spawned on it).
+    pub fn new(
+        url: &str,
+        token: Option<Token>,
+        tls_ca: Option<&Path>,
+    ) -> Result<CoordinatorClient, ClientError> {
+        let endpoint = common::tls::endpoint(url, tls_ca)?
             .tcp_nodelay(true)
             .connect_timeout(Duration::from_secs(5))
             // Large HTTP/2 windows: a 640x192 batch-12 exchange is ~6 MB each way.
@@ -113,7 +111,12 @@ impl CoordinatorClient {
                         });
                     }
                     if !warned {
-                        tracing::warn!(coordinator = %self.url, error = %status.message(), "{what}: coordinator unreachable; retrying with backoff");
+                        let hint = if self.url.starts_with("https://") {
+                            "is the coordinator up, serving TLS, with a certificate signed by --tls-ca?"
+                        } else {
+                            "is the coordinator up? (if it serves TLS, use an https:// URL and --tls-ca)"
+                        };
+                        tracing::warn!(coordinator = %self.url, error = %status.message(), "{what}: coordinator unreachable; retrying with backoff ({hint})");
                         warned = true;
                     }
                     tokio::time::sleep(delay).await;

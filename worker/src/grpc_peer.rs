@@ -285,7 +285,7 @@ mod tests {
         );
         let client = {
             let _in_runtime = rt.enter();
-            CoordinatorClient::new(&format!("http://{addr}"), None).unwrap()
+            CoordinatorClient::new(&format!("http://{addr}"), None, None).unwrap()
         };
         let (_cancel_tx, cancel_rx) = watch::channel(false);
         let stop = Stop {
@@ -347,7 +347,7 @@ mod tests {
             .unwrap();
         let client = {
             let _in_runtime = rt.enter();
-            CoordinatorClient::new("http://127.0.0.1:9", None).unwrap()
+            CoordinatorClient::new("http://127.0.0.1:9", None, None).unwrap()
         };
         let (_tx, rx) = watch::channel(false);
         let stop = Stop {

@@ -39,6 +39,9 @@ pub struct TrainArgs {
         default_value = "http://127.0.0.1:50051"
     )]
     pub coordinator: String,
+    /// The CA certificate (PEM) to trust when the coordinator URL is https:// (TLS).
+    #[arg(long, env = common::tls::TLS_CA_ENV)]
+    pub tls_ca: Option<std::path::PathBuf>,
     /// CPU threads of the trainer (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -98,7 +101,7 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
     if token.is_none() {
         tracing::warn!("no service token ({TOKEN_ENV} or {TOKEN_FILE_ENV}): a coordinator that requires one will refuse this worker");
     }
-    let client = CoordinatorClient::new(&args.coordinator, token)?;
+    let client = CoordinatorClient::new(&args.coordinator, token, args.tls_ca.as_deref())?;
     let readiness = Readiness::default();
     if let Some(addr) = args.health_addr {
         health::spawn(addr, readiness.clone()).await?;
