@@ -61,7 +61,15 @@ pub async fn connect_tls(
 
 /// A refused call, said plainly.
 fn refused(what: &str, s: tonic::Status) -> anyhow::Error {
-    anyhow::anyhow!("{what} refused ({:?}): {}", s.code(), s.message())
+    // The coordinator never answers these codes itself: the connection failed under the call, most often a
+    // plaintext client talking to a TLS port.
+    use tonic::Code::{Cancelled, Unavailable, Unknown};
+    let hint = if matches!(s.code(), Cancelled | Unavailable | Unknown) {
+        "; the connection failed: if the coordinator serves TLS, use an https:// URL and --tls-ca (or MDD_TLS_CA)"
+    } else {
+        ""
+    };
+    anyhow::anyhow!("{what} refused ({:?}): {}{hint}", s.code(), s.message())
 }
 
 pub fn state_name(state: i32) -> &'static str {
