@@ -61,10 +61,12 @@ pub async fn connect_tls(
 
 /// A refused call, said plainly.
 fn refused(what: &str, s: tonic::Status) -> anyhow::Error {
-    // The coordinator never answers these codes itself: the connection failed under the call, most often a
-    // plaintext client talking to a TLS port.
+    // The coordinator never answers these codes itself, nor with an HTTP/2 error: the connection failed under
+    // the call, most often a plaintext client talking to a TLS port.
     use tonic::Code::{Cancelled, Unavailable, Unknown};
-    let hint = if matches!(s.code(), Cancelled | Unavailable | Unknown) {
+    let transport = matches!(s.code(), Cancelled | Unavailable | Unknown)
+        || s.message().starts_with("h2 protocol error");
+    let hint = if transport {
         "; the connection failed: if the coordinator serves TLS, use an https:// URL and --tls-ca (or MDD_TLS_CA)"
     } else {
         ""
