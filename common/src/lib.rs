@@ -22,5 +22,6 @@ pub mod predict;
 pub mod pretrained;
 pub mod spec;
 pub mod sweep;
+pub mod tls;
 pub mod train;
 pub mod viz;
