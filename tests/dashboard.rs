@@ -396,7 +396,9 @@ fn watch_the_job_page(b: &mut cdp::Browser, cluster: &Cluster, dir: &Path) {
     let images = loop {
         let v = b.eval(LATEST_IMAGES).unwrap();
         let all_loaded = v.as_array().is_some_and(|a| {
-            a.len() == 5 && a.iter().all(|i| i["complete"] == true && i["width"].as_u64() > Some(0))
+            a.len() == 5
+                && a.iter()
+                    .all(|i| i["complete"] == true && i["width"].as_u64() > Some(0))
         });
         if all_loaded || std::time::Instant::now() > deadline {
             break v;

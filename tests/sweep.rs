@@ -52,20 +52,18 @@ set = {{ "loss.distill_variant" = "{second_variant}" }}
     )
 }
 
-fn job_count(cluster: &Cluster) -> usize {
+fn list(cluster: &Cluster) -> Vec<pb::JobStatus> {
+    let mut c = cluster.jobs().unwrap();
     cluster
         .rt
-        .block_on(async {
-            cluster
-                .jobs()
-                .unwrap()
-                .list_jobs(pb::ListJobsRequest {})
-                .await
-        })
+        .block_on(c.list_jobs(pb::ListJobsRequest {}))
         .unwrap()
         .into_inner()
         .jobs
-        .len()
+}
+
+fn job_count(cluster: &Cluster) -> usize {
+    list(cluster).len()
 }
 
 #[test]
@@ -96,18 +94,7 @@ fn one_submission_queues_a_sweep_spread_over_the_pool_and_summarised_per_row() {
     let mut most_running = 0;
     let started = Instant::now();
     let jobs = loop {
-        let jobs = cluster
-            .rt
-            .block_on(async {
-                cluster
-                    .jobs()
-                    .unwrap()
-                    .list_jobs(pb::ListJobsRequest {})
-                    .await
-            })
-            .unwrap()
-            .into_inner()
-            .jobs;
+        let jobs = list(&cluster);
         let running = jobs
             .iter()
             .filter(|j| j.state == pb::JobState::Running as i32)
