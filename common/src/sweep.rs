@@ -523,6 +523,55 @@ distill_variant = "ut"
         assert!(Sweep::from_toml("[sweep]\nname = \"x\"\nbogus = 1\n", &[]).is_err());
     }
 
+    #[test]
+    fn the_benchmark_sweeps_expand() {
+        use crate::spec::{DistillVariant, JobKind};
+        let s = Sweep::from_toml(include_str!("../../benchmarks/ablation.toml"), &[]).unwrap();
+        let rows: Vec<&str> = s.rows.iter().map(|(r, _)| r.as_str()).collect();
+        assert_eq!(
+            rows,
+            [
+                "unsup_only",
+                "sup_only",
+                "combined",
+                "D",
+                "D+M",
+                "N",
+                "D+M+N",
+                "UT",
+                "UWT"
+            ]
+        );
+        assert!(s.seeds.len() >= 2);
+        let of = |row: &str| &s.jobs.iter().find(|j| j.member.row == row).unwrap().spec;
+        let (d, dm, n, full) = (of("D"), of("D+M"), of("N"), of("D+M+N"));
+        assert_eq!(of("unsup_only").kind, JobKind::UnsupOnly);
+        assert_eq!(of("sup_only").kind, JobKind::SupOnly);
+        assert_eq!(of("combined").kind, JobKind::Combined);
+        let dmn = |j: &JobSpec| {
+            (
+                j.loss.distill,
+                j.loss.unprojected_filtering,
+                j.sup.augment.instance_noise,
+            )
+        };
+        assert_eq!(dmn(d), (true, false, false));
+        assert_eq!(dmn(dm), (true, true, false));
+        assert_eq!(dmn(n), (false, false, true));
+        assert_eq!(dmn(full), (true, true, true));
+        assert_eq!(full.loss.distill_variant, DistillVariant::Uw);
+        assert_eq!(of("UT").loss.distill_variant, DistillVariant::Ut);
+        assert_eq!(of("UWT").loss.distill_variant, DistillVariant::Uwt);
+        // Held-out test drives: two of them, after the validation drive.
+        assert_eq!(full.dataset.test_drives, 2);
+        let m = Sweep::from_toml(include_str!("../../benchmarks/filter_m.toml"), &[]).unwrap();
+        // The M sweep shares the ablation's data and schedule.
+        let m0 = &m.jobs[0].spec;
+        assert_eq!(m0.dataset, full.dataset);
+        assert_eq!(m0.schedule, full.schedule);
+        assert_eq!(m0.model, full.model);
+    }
+
     fn result(row: &str, seed: u64, branch: &str, abs_rel: f64, a1: f64) -> MemberResult {
         MemberResult {
             row: row.into(),

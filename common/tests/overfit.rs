@@ -10,10 +10,11 @@ use common::peer::InProcessPeer;
 use common::spec::{Branch, JobSpec};
 use common::train::BranchTrainer;
 
-/// How much the fitted errors must fall within the steps. The issue asks for 5×; with a sigmoid-disparity head
-/// starting near 0.2 m and lr 1e-3, 100 steps reach about 1.4× on the sup depth error (higher rates diverge):
-/// this bound guards against regressions until the initialisation/schedule is improved (issue #2 stays open).
-const FIT_FACTOR: f64 = 1.2;
+/// The issue's criterion.
+const TOTAL_FACTOR: f64 = 5.0;
+/// What the networks fit must fall too: the sup depth error (7.1 → 2.6 m at 200 steps when measured) and the
+/// unsup photometric error (0.082 → 0.041).
+const FIT_FACTOR: f64 = 1.5;
 
 const SPEC: &str = r#"
 name = "overfit"
@@ -28,7 +29,7 @@ frames_per_drive = 8
 encoder_width = 0.25
 decoder_width = 0.5
 [schedule]
-steps = 100
+steps = 200
 batch_size = 2
 lr = 1e-3
 metrics_every = 1000
@@ -78,21 +79,43 @@ fn mutual_overfit_on_two_samples() {
     let (a, b) = InProcessPeer::pair(Duration::from_secs(600));
     let s2 = spec.clone();
     let sup = std::thread::spawn(move || run_branch(s2, Branch::Sup, a));
-    let unsup = run_branch(spec, Branch::Unsup, b);
+    let unsup = run_branch(spec.clone(), Branch::Unsup, b);
     let sup = sup.join().unwrap();
     let first = |v: &[std::collections::BTreeMap<String, f64>], k: &str| v[0][k];
     let last = |v: &[std::collections::BTreeMap<String, f64>], k: &str| {
         let tail = &v[v.len() - 5..];
         tail.iter().map(|m| m[k]).sum::<f64>() / tail.len() as f64
     };
-    // The totals contain μ·log σ terms, whose minimum μ(1 + ln(e/μ)) is not zero and can be negative (the
-    // filtering term alone is bounded below by μ_S(1 + ln(M/μ_S))), so "5× lower" is measured on what the
-    // networks fit: the supervised depth error and the photometric error; the totals must fall too.
-    for (name, v, fit) in [("sup", &sup, "abs_err"), ("unsup", &unsup, "pe")] {
+    // The sup total contains the unprojected point filtering term (1/N_u) Σ (M·e^{−s} + μ_S·s), which no
+    // network can push below its minimum over s, μ_S·(1 + ln(M/μ_S)) (6.61 for M = 10, μ_S = 3): measured, the
+    // sup total falls 18.6 → 6.7, i.e. onto that floor. "5× lower" is therefore measured on the sup total above
+    // the floor (12.0 → 0.5 when measured); the unsup total (0.151 → 0.02) has no such constant and is taken
+    // as it is. Both raw totals must fall as well.
+    let l = &spec.loss;
+    let sup_floor = if l.unprojected_filtering {
+        l.mu_s * (1.0 + (l.filter_m / l.mu_s).ln())
+    } else {
+        0.0
+    };
+    for (name, v, fit, floor) in [
+        ("sup", &sup, "abs_err", sup_floor),
+        ("unsup", &unsup, "pe", 0.0),
+    ] {
         let (t0, t1) = (first(v, "total"), last(v, "total"));
         let (f0, f1) = (first(v, fit), last(v, fit));
-        eprintln!("{name}: total {t0:.4} -> {t1:.4}, {fit} {f0:.4} -> {f1:.4}");
+        eprintln!(
+            "{name}: total {t0:.4} -> {t1:.4} (above its floor {floor:.3}: {:.4} -> {:.4}, {:.1}x), {fit} {f0:.4} -> {f1:.4}",
+            t0 - floor,
+            t1 - floor,
+            (t0 - floor) / (t1 - floor)
+        );
         assert!(t1 < t0, "{name}: total loss {t0} -> {t1} did not fall");
+        assert!(
+            t1 - floor < (t0 - floor) / TOTAL_FACTOR,
+            "{name}: total above its floor {floor}: {} -> {}, not {TOTAL_FACTOR}x lower",
+            t0 - floor,
+            t1 - floor
+        );
         assert!(
             f1 < f0 / FIT_FACTOR,
             "{name}: {fit} {f0} -> {f1}, not {FIT_FACTOR}x lower"
