@@ -2,6 +2,9 @@
 //! side by side on two worker pairs; `coordinator report` and the dashboard's comparison page summarise them
 //! per row over seeds; a second submission of the same sweep, and a sweep with a bad row, store nothing.
 
+#[allow(dead_code)]
+mod cdp;
+
 use common::pb;
 use common::spec::JobSpec;
 use mdd_e2e::{http_get, Cluster};
@@ -206,6 +209,38 @@ fn one_submission_queues_a_sweep_spread_over_the_pool_and_summarised_per_row() {
     let (code, page) = http_get(cluster.http, "/compare?sweep=e2e-abl").unwrap();
     assert_eq!(code, 200);
     assert!(page.contains("id=\"summary\""));
+
+    // In a browser (when chromium is installed; the dashboard test insists on it in CI): the page draws the
+    // summary, one line per row and branch, each metric as mean ± sd.
+    if let Some(chromium) = cdp::find_chromium() {
+        let mut b = cdp::Browser::launch(&chromium).unwrap();
+        b.navigate(&format!("http://{}/compare?sweep=e2e-abl", cluster.http))
+            .unwrap();
+        b.wait_until(
+            "the sweep summary",
+            Duration::from_secs(30),
+            "!document.getElementById('sweep-panel').hidden \
+             && document.querySelectorAll('#summary tbody tr').length === 4 \
+             && document.querySelectorAll('#table tbody tr').length === 4",
+        )
+        .unwrap();
+        let lines = b
+            .eval("[...document.querySelectorAll('#summary tbody tr')].map((r) => r.innerText)")
+            .unwrap();
+        for l in lines.as_array().unwrap() {
+            let text = l.as_str().unwrap();
+            assert!(text.contains('±') && text.contains('2'), "{text}");
+        }
+        let link = b
+            .eval("[...document.querySelectorAll('#sweeps a')].map((a) => a.textContent)")
+            .unwrap();
+        assert_eq!(link, serde_json::json!(["e2e-abl"]));
+        assert!(
+            b.exceptions.is_empty(),
+            "JavaScript exceptions: {:?}",
+            b.exceptions
+        );
+    }
 
     // The same sweep again, and a sweep with a bad row: refused, nothing stored.
     let before = job_count(&cluster);
