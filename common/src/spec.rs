@@ -435,7 +435,10 @@ fn default_alpha() -> f64 {
     0.85
 }
 fn default_filter_m() -> f64 {
-    10.0
+    // Chosen on the synthetic benchmark's validation drive (benchmarks/filter_m.toml, README "Sweeps"):
+    // M ∈ {1, 3, 10, 30} m with the full method, 2 seeds; 30 had the best mean validation abs_rel of both
+    // branches (sup 0.260, unsup 0.279).
+    30.0
 }
 fn default_variant() -> DistillVariant {
     DistillVariant::Uw

@@ -12,8 +12,8 @@ use common::train::BranchTrainer;
 
 /// The issue's criterion.
 const TOTAL_FACTOR: f64 = 5.0;
-/// What the networks fit must fall too: the sup depth error (7.1 → 2.6 m at 200 steps when measured) and the
-/// unsup photometric error (0.082 → 0.041).
+/// What the networks fit must fall too: the sup depth error (7.1 → 2.8 m at 200 steps when measured) and the
+/// unsup photometric error (0.082 → 0.039).
 const FIT_FACTOR: f64 = 1.5;
 
 const SPEC: &str = r#"
@@ -87,9 +87,9 @@ fn mutual_overfit_on_two_samples() {
         tail.iter().map(|m| m[k]).sum::<f64>() / tail.len() as f64
     };
     // The sup total contains the unprojected point filtering term (1/N_u) Σ (M·e^{−s} + μ_S·s), which no
-    // network can push below its minimum over s, μ_S·(1 + ln(M/μ_S)) (6.61 for M = 10, μ_S = 3): measured, the
-    // sup total falls 18.6 → 6.7, i.e. onto that floor. "5× lower" is therefore measured on the sup total above
-    // the floor (12.0 → 0.5 when measured); the unsup total (0.151 → 0.02) has no such constant and is taken
+    // network can push below its minimum over s, μ_S·(1 + ln(M/μ_S)) (9.91 for M = 30, μ_S = 3): measured, the
+    // sup total falls 39.0 → 11.7, i.e. towards that floor. "5× lower" is therefore measured on the sup total
+    // above the floor (29.0 → 1.8, 16×); the unsup total (0.151 → 0.025, 6×) has no such constant and is taken
     // as it is. Both raw totals must fall as well.
     let l = &spec.loss;
     let sup_floor = if l.unprojected_filtering {
