@@ -75,6 +75,14 @@ fn refused(what: &str, s: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("{what} refused ({:?}): {}{hint}", s.code(), s.message())
 }
 
+/// Whether a job in `state` has ended (succeeded, failed or cancelled).
+pub fn is_terminal(state: i32) -> bool {
+    matches!(
+        pb::JobState::try_from(state),
+        Ok(pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled)
+    )
+}
+
 pub fn state_name(state: i32) -> &'static str {
     match pb::JobState::try_from(state) {
         Ok(pb::JobState::Queued) => "queued",

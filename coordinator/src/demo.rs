@@ -107,6 +107,34 @@ pub(crate) fn spawn_worker(
         .with_context(|| format!("starting the {branch} worker ({})", bin.display()))
 }
 
+/// A coordinator in this process for `demo` and `sweep`, with its own token (from the environment, else a
+/// random one): its workers get it through their environment, never their command line. Returns the
+/// running coordinator, its gRPC URL and the token.
+pub(crate) async fn start_local(
+    data_dir: &Path,
+    grpc_addr: SocketAddr,
+    http_addr: SocketAddr,
+) -> anyhow::Result<(serve::Running, String, Token)> {
+    let config = Config {
+        data_dir: data_dir.to_path_buf(),
+        data_roots: vec![],
+        heartbeat_timeout: Duration::from_secs(15),
+    };
+    let token = match Token::from_env().context("reading the service token")? {
+        Some(t) => t,
+        None => Token::random(),
+    };
+    let running = serve::start(
+        config,
+        grpc_addr,
+        http_addr,
+        RequireToken::new(Some(token.clone())),
+    )
+    .await?;
+    let url = format!("http://{}", running.grpc_addr);
+    Ok((running, url, token))
+}
+
 const SHOWN: [&str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];
 
 pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
@@ -116,24 +144,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         None => DEFAULT_JOB.to_string(),
     };
     let worker_bin = worker_binary(args.worker_bin.as_deref())?;
-    let config = Config {
-        data_dir: args.data_dir.clone(),
-        data_roots: vec![],
-        heartbeat_timeout: Duration::from_secs(15),
-    };
-    // The demo's own token: its workers get it through their environment, never their command line.
-    let token = match Token::from_env().context("reading the service token")? {
-        Some(t) => t,
-        None => Token::random(),
-    };
-    let running = serve::start(
-        config,
-        args.grpc_addr,
-        args.http_addr,
-        RequireToken::new(Some(token.clone())),
-    )
-    .await?;
-    let url = format!("http://{}", running.grpc_addr);
+    let (running, url, token) = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
     println!(
         "coordinator: gRPC on {url}, dashboard on http://{}/",
         running.http_addr
@@ -205,10 +216,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
                 bar.set_length(s.steps_total);
                 final_state = s.state;
                 message = s.message.clone();
-                if matches!(
-                    pb::JobState::try_from(s.state),
-                    Ok(pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled)
-                ) {
+                if client_commands::is_terminal(s.state) {
                     break;
                 }
             }

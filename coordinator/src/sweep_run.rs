@@ -3,14 +3,10 @@
 //! every job with one progress bar, and when all have ended prints the sweep's report (and writes it to
 //! `--report`). The store stays in `--data-dir`, so `coordinator serve --data-dir` reopens the results.
 
-use crate::auth::RequireToken;
 use crate::client_commands::{self, branch_name, state_name};
-use crate::demo::{spawn_worker, worker_binary, Workers};
-use crate::serve;
-use crate::state::Config;
+use crate::demo::{spawn_worker, start_local, worker_binary, Workers};
 use crate::sweep_report::{Split, SweepReport};
 use anyhow::{bail, Context};
-use common::auth::Token;
 use common::pb;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeSet;
@@ -49,13 +45,6 @@ pub struct SweepArgs {
     pub keep_serving: bool,
 }
 
-fn is_terminal(state: i32) -> bool {
-    matches!(
-        pb::JobState::try_from(state),
-        Ok(pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled)
-    )
-}
-
 pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
     if args.pairs == 0 || args.pairs > 64 {
         bail!("--pairs must be between 1 and 64");
@@ -66,23 +55,7 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
     let sweep = common::sweep::Sweep::from_toml(&sweep_toml, &[])
         .with_context(|| format!("sweep file {}", args.file.display()))?;
     let worker_bin = worker_binary(args.worker_bin.as_deref())?;
-    let config = Config {
-        data_dir: args.data_dir.clone(),
-        data_roots: vec![],
-        heartbeat_timeout: Duration::from_secs(15),
-    };
-    let token = match Token::from_env().context("reading the service token")? {
-        Some(t) => t,
-        None => Token::random(),
-    };
-    let running = serve::start(
-        config,
-        args.grpc_addr,
-        args.http_addr,
-        RequireToken::new(Some(token.clone())),
-    )
-    .await?;
-    let url = format!("http://{}", running.grpc_addr);
+    let (running, url, token) = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
     let mut workers = Workers(Vec::new());
     for i in 0..args.pairs {
         for branch in ["sup", "unsup"] {
@@ -142,7 +115,7 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
         let done: u64 = jobs
             .iter()
             .map(|j| {
-                if is_terminal(j.state) {
+                if client_commands::is_terminal(j.state) {
                     j.steps_total
                 } else {
                     j.branches.iter().map(|b| b.step).min().unwrap_or(0)
@@ -161,7 +134,7 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
             jobs.len()
         ));
         for j in &jobs {
-            if is_terminal(j.state) && ended.insert(j.job_id.clone()) {
+            if client_commands::is_terminal(j.state) && ended.insert(j.job_id.clone()) {
                 let results: Vec<String> = j
                     .branches
                     .iter()
@@ -188,7 +161,7 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
                 ));
             }
         }
-        if jobs.len() == ids.len() && jobs.iter().all(|j| is_terminal(j.state)) {
+        if jobs.len() == ids.len() && jobs.iter().all(|j| client_commands::is_terminal(j.state)) {
             break jobs;
         }
     };
