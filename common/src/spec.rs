@@ -319,6 +319,25 @@ pub struct JobSpec {
     pub sup: BranchSpec,
     #[serde(default = "default_unsup_branch")]
     pub unsup: BranchSpec,
+    /// `[encoder] pretrained = "PATH"`: another spelling of `model.pretrained`. Parsing moves it there, so a
+    /// stored spec has one place for it.
+    #[serde(default, skip_serializing_if = "EncoderSpec::is_unset")]
+    pub encoder: EncoderSpec,
+}
+
+/// `[encoder]`: the ImageNet initialisation of both encoders, under the name users of the paper's code know.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderSpec {
+    /// Same as `model.pretrained`.
+    #[serde(default)]
+    pub pretrained: Option<PathBuf>,
+}
+
+impl EncoderSpec {
+    fn is_unset(&self) -> bool {
+        self.pretrained.is_none()
+    }
 }
 
 /// A spec that cannot be used, with the dotted name of the field at fault.
@@ -542,7 +561,7 @@ impl JobSpec {
                 ),
             ));
         }
-        toml::from_str::<JobSpec>(text).map_err(|e| {
+        let mut spec = toml::from_str::<JobSpec>(text).map_err(|e| {
             let msg = e.message().to_string();
             let field = unknown_field_name(&msg).unwrap_or_else(|| "<spec>".to_string());
             let at = e
@@ -551,7 +570,23 @@ impl JobSpec {
                 .map(|l| format!(" (line {l})"))
                 .unwrap_or_default();
             SpecError::new(field, format!("{msg}{at}"))
-        })
+        })?;
+        if let Some(path) = spec.encoder.pretrained.take() {
+            match &spec.model.pretrained {
+                Some(other) if *other != path => {
+                    return Err(SpecError::new(
+                        "encoder.pretrained",
+                        format!(
+                            "{} and model.pretrained = {} are the same setting with two different files; keep one",
+                            path.display(),
+                            other.display()
+                        ),
+                    ))
+                }
+                _ => spec.model.pretrained = Some(path),
+            }
+        }
+        Ok(spec)
     }
 
     pub fn to_toml(&self) -> String {
@@ -811,6 +846,35 @@ fn join_paths(roots: &[PathBuf]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn encoder_pretrained_is_model_pretrained() {
+        let a = JobSpec::from_toml("[encoder]\npretrained = \"w/resnet18.pth\"\n").unwrap();
+        let b = JobSpec::from_toml("[model]\npretrained = \"w/resnet18.pth\"\n").unwrap();
+        assert_eq!(a, b);
+        assert_eq!(
+            a.model.pretrained.as_deref(),
+            Some(Path::new("w/resnet18.pth"))
+        );
+        assert!(a.encoder.pretrained.is_none());
+        // Stored once, under [model]; the text round-trips.
+        let text = a.to_toml();
+        assert!(!text.contains("[encoder]"), "{text}");
+        assert_eq!(JobSpec::from_toml(&text).unwrap(), a);
+        // Both spellings with the same file are fine; with two files, refused naming the key.
+        let same = "[model]\npretrained = \"w.pth\"\n[encoder]\npretrained = \"w.pth\"\n";
+        assert!(JobSpec::from_toml(same).is_ok());
+        let two = "[model]\npretrained = \"a.pth\"\n[encoder]\npretrained = \"b.pth\"\n";
+        let e = JobSpec::from_toml(two).unwrap_err();
+        assert_eq!(e.field, "encoder.pretrained");
+        assert!(
+            e.message.contains("a.pth") && e.message.contains("b.pth"),
+            "{e}"
+        );
+        // Only `pretrained` lives there.
+        let e = JobSpec::from_toml("[encoder]\nwidth = 0.5\n").unwrap_err();
+        assert!(e.to_string().contains("width"), "{e}");
+    }
 
     #[test]
     fn empty_spec_takes_the_papers_values() {

@@ -311,3 +311,62 @@ fn unreadable_and_unknown_files_are_named() {
         .unwrap_err();
     assert!(matches!(err, PretrainedError::NoVariables { .. }), "{err}");
 }
+
+/// The job-spec path: `[encoder] pretrained = FILE` (or `model.pretrained`) initialises the encoder of the
+/// branch a worker trains, and the pose network's encoder of an unsup branch (conv1 tiled over two frames).
+#[test]
+fn job_spec_encoder_pretrained_initialises_the_trainers_encoders() {
+    use common::checkpoint;
+    use common::spec::{Branch, JobSpec};
+    use common::train::BranchTrainer;
+    for file in ["resnet18_tiny.safetensors", "resnet18_tiny.pth"] {
+        let path = fixture(file);
+        let text = format!(
+            "name = \"pretrained\"\n[dataset]\nwidth = 64\nheight = 64\n[model]\nencoder_width = {TINY_WIDTH}\n\
+             decoder_width = 0.25\n[schedule]\nbatch_size = 1\n[encoder]\npretrained = {:?}\n",
+            path.display().to_string()
+        );
+        let spec = JobSpec::from_toml(&text).expect("spec");
+        spec.validate(&[]).expect("valid");
+        assert_eq!(spec.model.pretrained.as_deref(), Some(path.as_path()));
+        for branch in [Branch::Sup, Branch::Unsup] {
+            let trainer = BranchTrainer::new(&spec, branch, &Device::Cpu).expect("trainer");
+            let ck = checkpoint::decode(&trainer.save_checkpoint().expect("save")).expect("decode");
+            let model = ck.group("model/");
+            let mut seen = 0;
+            for (name, t) in &model {
+                let (frames, short) = if let Some(s) = name.strip_prefix("encoder.") {
+                    (1, s)
+                } else if let Some(s) = name.strip_prefix("pose_encoder.") {
+                    (2, s)
+                } else {
+                    continue;
+                };
+                let got: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+                let want = if short == "conv1.weight" && frames == 2 {
+                    let f = expected(short, 4 * 3 * 49);
+                    (0..4)
+                        .flat_map(|o| {
+                            let row: Vec<f32> =
+                                f[o * 147..(o + 1) * 147].iter().map(|v| v / 2.0).collect();
+                            [row.clone(), row].concat()
+                        })
+                        .collect()
+                } else {
+                    expected(short, got.len())
+                };
+                assert_eq!(got, want, "{file} {branch:?} {name}");
+                seen += 1;
+            }
+            let want_seen = if branch == Branch::Unsup {
+                2 * ENCODER_TENSORS
+            } else {
+                ENCODER_TENSORS
+            };
+            assert_eq!(
+                seen, want_seen,
+                "{file} {branch:?}: encoder tensors checked"
+            );
+        }
+    }
+}
