@@ -12,6 +12,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::checkpoint::{self, CheckpointError};
 use crate::data::{augment, DataError, Dataset, FrameId, Image, Sample, Side};
+use crate::evaluate::evaluate_model;
 use crate::geometry::{
     backproject, disp_to_depth, invert_intrinsics, mats_to_tensor, pixel_grid, project,
     stereo_transform, transformation_from_parameters,
@@ -21,10 +22,7 @@ use crate::losses::{
     distillation, edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1,
     supervised_nll, uncertainty_weighted,
 };
-use crate::metrics::{
-    compute_aucs, compute_errors, prepare_image, resize_inter_linear, DepthMetrics,
-    DepthMetricsMean, EvalOptions, EvalSplit, MapView, UncertaintyMetricsMean,
-};
+use crate::metrics::{DepthMetrics, EvalOptions, EvalSplit};
 use crate::model::{DepthNet, DepthNetConfig, PoseNet};
 use crate::ops::resize_bilinear;
 use crate::ops::sample_bilinear;
@@ -50,6 +48,8 @@ pub enum TrainError {
         step: u64,
         terms: String,
     },
+    #[error("evaluation: {0}")]
+    Eval(#[from] crate::evaluate::EvalError),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
@@ -847,6 +847,8 @@ pub fn eval_options_for(spec: &JobSpec, branch: Branch) -> EvalOptions {
     }
 }
 
+/// The trainer's validation and test evaluation: [`evaluate_model`] with the branch's protocol
+/// ([`eval_options_for`]), without post-processing.
 pub fn evaluate_net(
     net: &DepthNet,
     spec: &JobSpec,
@@ -856,48 +858,12 @@ pub fn evaluate_net(
     limit: usize,
 ) -> Result<EvalReport, TrainError> {
     let opts = eval_options_for(spec, branch);
-    let n = if limit == 0 {
-        data.len()
-    } else {
-        limit.min(data.len())
-    };
-    let mut depth_mean = DepthMetricsMean::new();
-    let mut unc_mean = UncertaintyMetricsMean::new();
-    let metric_err =
-        |e: crate::metrics::MetricsError| TrainError::Batch(format!("evaluation: {e}"));
-    for i in 0..n {
-        let sample = data.get(i)?;
-        let gt = sample.gt_depth.as_ref().ok_or_else(|| {
-            TrainError::Batch(format!(
-                "sample {} has no ground truth to evaluate against",
-                sample.id
-            ))
-        })?;
-        let img = sample
-            .frames
-            .get(&FrameId::Cur)
-            .ok_or_else(|| TrainError::Batch(format!("sample {} has no image", sample.id)))?;
-        let x = Tensor::from_vec(img.data.clone(), (1, 3, img.h, img.w), dev)?;
-        let out = net.forward_t(&x, false)?;
-        let (scaled, _) = disp_to_depth(&out.disp[0], spec.model.min_depth, spec.model.max_depth)?;
-        let disp: Vec<f32> = scaled.flatten_all()?.to_vec1()?;
-        let sigma: Vec<f32> = out.log_sigma[0].exp()?.flatten_all()?.to_vec1()?;
-        let gt_view = MapView::new("ground truth", &gt.data, gt.w, gt.h).map_err(metric_err)?;
-        let disp_view = MapView::new("disparity", &disp, img.w, img.h).map_err(metric_err)?;
-        let prepared = prepare_image(gt_view, disp_view, &opts).map_err(metric_err)?;
-        depth_mean.push(&compute_errors(&prepared.gt, &prepared.pred).map_err(metric_err)?);
-        let sigma_view = MapView::new("uncertainty", &sigma, img.w, img.h).map_err(metric_err)?;
-        let sigma_full = resize_inter_linear(sigma_view, gt.w, gt.h).map_err(metric_err)?;
-        let unc: Vec<f32> = prepared.indices.iter().map(|&j| sigma_full[j]).collect();
-        unc_mean.push(&compute_aucs(&prepared.gt, &prepared.pred, &unc).map_err(metric_err)?);
-    }
-    let metrics = depth_mean.mean().map_err(metric_err)?;
-    let unc = unc_mean.mean().map_err(metric_err)?;
+    let summary = evaluate_model(net, spec, dev, data, limit, &opts, false)?;
     Ok(EvalReport {
-        metrics,
-        ause: Some(unc.abs_rel.ause),
-        aurg: Some(unc.abs_rel.aurg),
-        images: n,
+        metrics: summary.depth,
+        ause: Some(summary.uncertainty.abs_rel.ause),
+        aurg: Some(summary.uncertainty.abs_rel.aurg),
+        images: summary.images,
         median_scaling: opts.median_scaling,
     })
 }

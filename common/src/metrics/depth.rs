@@ -13,6 +13,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use super::error::MetricsError;
+use super::image_mean::{ImageMean, PerImageMetrics};
 
 /// The names of the metrics in Monodepth2's printed order.
 pub const DEPTH_METRIC_NAMES: [&str; 7] =
@@ -147,42 +148,16 @@ pub fn compute_errors(gt: &[f32], pred: &[f32]) -> Result<DepthMetrics, MetricsE
     })
 }
 
-/// The mean of per-image metrics over images (Monodepth2's `np.array(errors).mean(0)`): every
-/// image counts once, whatever its number of valid pixels.
-#[derive(Debug, Clone, Default)]
-pub struct DepthMetricsMean {
-    sums: [f64; 7],
-    count: usize,
-}
+/// The mean of per-image depth metrics over images (see [`ImageMean`]).
+pub type DepthMetricsMean = ImageMean<DepthMetrics, 7>;
 
-impl DepthMetricsMean {
-    /// An empty accumulator.
-    pub fn new() -> Self {
-        Self::default()
+impl PerImageMetrics<7> for DepthMetrics {
+    const MEAN_OF: &'static str = "mean of depth metrics over images";
+    fn to_array(&self) -> [f64; 7] {
+        DepthMetrics::to_array(self)
     }
-
-    /// Adds the metrics of one image.
-    pub fn push(&mut self, m: &DepthMetrics) {
-        for (s, v) in self.sums.iter_mut().zip(m.to_array()) {
-            *s += v;
-        }
-        self.count += 1;
-    }
-
-    /// Number of images added.
-    pub fn count(&self) -> usize {
-        self.count
-    }
-
-    /// The mean over the images added; an error if none was.
-    pub fn mean(&self) -> Result<DepthMetrics, MetricsError> {
-        if self.count == 0 {
-            return Err(MetricsError::Empty {
-                what: "mean of depth metrics over images",
-            });
-        }
-        let n = self.count as f64;
-        Ok(DepthMetrics::from_array(self.sums.map(|s| s / n)))
+    fn from_array(v: [f64; 7]) -> Self {
+        DepthMetrics::from_array(v)
     }
 }
 

@@ -9,6 +9,7 @@
 
 pub mod depth;
 pub mod error;
+pub mod image_mean;
 pub mod map_view;
 pub mod post_process;
 pub mod protocol;
@@ -18,6 +19,7 @@ pub mod uncertainty;
 
 pub use depth::{compute_errors, DepthMetrics, DepthMetricsMean};
 pub use error::MetricsError;
+pub use image_mean::{ImageMean, PerImageMetrics};
 pub use map_view::MapView;
 pub use post_process::{flip_horizontal, post_process_disparity};
 pub use protocol::{

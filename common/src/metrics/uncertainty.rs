@@ -21,6 +21,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use super::error::MetricsError;
+use super::image_mean::{ImageMean, PerImageMetrics};
 use super::quantile::percentile_of_sorted;
 
 /// Number of sparsification steps (2 % each).
@@ -340,41 +341,16 @@ pub fn compute_aucs(
     Ok(sparsification_curves(gt, pred, uncert)?.aucs())
 }
 
-/// The mean of per-image AUSE/AURG over images.
-#[derive(Debug, Clone, Default)]
-pub struct UncertaintyMetricsMean {
-    sums: [f64; 6],
-    count: usize,
-}
+/// The mean of per-image AUSE/AURG over images (see [`ImageMean`]).
+pub type UncertaintyMetricsMean = ImageMean<UncertaintyMetrics, 6>;
 
-impl UncertaintyMetricsMean {
-    /// An empty accumulator.
-    pub fn new() -> Self {
-        Self::default()
+impl PerImageMetrics<6> for UncertaintyMetrics {
+    const MEAN_OF: &'static str = "mean of uncertainty metrics over images";
+    fn to_array(&self) -> [f64; 6] {
+        UncertaintyMetrics::to_array(self)
     }
-
-    /// Adds the values of one image.
-    pub fn push(&mut self, m: &UncertaintyMetrics) {
-        for (s, v) in self.sums.iter_mut().zip(m.to_array()) {
-            *s += v;
-        }
-        self.count += 1;
-    }
-
-    /// Number of images added.
-    pub fn count(&self) -> usize {
-        self.count
-    }
-
-    /// The mean over the images added; an error if none was.
-    pub fn mean(&self) -> Result<UncertaintyMetrics, MetricsError> {
-        if self.count == 0 {
-            return Err(MetricsError::Empty {
-                what: "mean of uncertainty metrics over images",
-            });
-        }
-        let n = self.count as f64;
-        Ok(UncertaintyMetrics::from_array(self.sums.map(|s| s / n)))
+    fn from_array(v: [f64; 6]) -> Self {
+        UncertaintyMetrics::from_array(v)
     }
 }
 
