@@ -70,7 +70,7 @@ impl Coordinator {
 
     /// Store a validated spec as a queued job.
     fn queue_job(&self, spec: &JobSpec, sweep: Option<SweepMember>) -> Result<String, CoordError> {
-        let id = format!("job-{:06}", self.store.next_id()?);
+        let id = format!("job-{:06}", self.store.next_id(crate::store::IdKind::Job)?);
         let now = now_ms();
         let mut job = JobRecord {
             id: id.clone(),

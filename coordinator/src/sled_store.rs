@@ -1,7 +1,7 @@
 //! [`Store`] on sled: one tree per record kind, records as JSON, keys that sort the way readers want.
 
 use crate::records::{CheckpointRecord, EvalRecord, JobRecord, MetricRecord, WorkerRecord};
-use crate::store::{Store, StoreError};
+use crate::store::{IdKind, Store, StoreError};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use std::path::Path;
@@ -106,18 +106,68 @@ fn decode<T: DeserializeOwned>(key: &[u8], value: &[u8]) -> Result<T, StoreError
     })
 }
 
+/// The largest trailing number of the keys of a tree (`job-000012` → 12), 0 for an empty tree.
+fn highest_number(tree: &sled::Tree) -> Result<u64, StoreError> {
+    let mut highest = 0;
+    for key in tree.iter().keys() {
+        let key = key.map_err(backend("scan ids"))?;
+        let text = String::from_utf8_lossy(&key);
+        let digits: String = text
+            .chars()
+            .rev()
+            .take_while(|c| c.is_ascii_digit())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        if let Ok(n) = digits.parse::<u64>() {
+            highest = highest.max(n);
+        }
+    }
+    Ok(highest)
+}
+
 /// Metric and eval keys: `JOB/BRANCH/STEP` (zero-padded) so a prefix scan returns a job's points in order.
 fn point_key(job_id: &str, branch: &str, rest: &str) -> String {
     format!("{job_id}/{branch}/{rest}")
 }
 
 impl Store for SledStore {
-    fn next_id(&self) -> Result<u64, StoreError> {
-        // sled's generate_id is monotonic across restarts; start at 1 so ids read naturally.
-        let id = self.db.generate_id().map_err(backend("generate id"))?;
+    fn next_id(&self, kind: IdKind) -> Result<u64, StoreError> {
+        let key = format!("next_id/{}", kind.as_str());
+        // A store written before ids were counted per kind has no counter yet: continue after the highest
+        // number among that kind's records, so no id is reused.
+        let floor = if self
+            .meta
+            .get(&key)
+            .map_err(backend("read id counter"))?
+            .is_none()
+        {
+            let tree = match kind {
+                IdKind::Job => &self.jobs,
+                IdKind::Worker => &self.workers,
+            };
+            highest_number(tree)?
+        } else {
+            0
+        };
+        let counted = self
+            .meta
+            .update_and_fetch(&key, |old| {
+                let last = old
+                    .and_then(|b| <[u8; 8]>::try_from(b).ok())
+                    .map(u64::from_be_bytes)
+                    .unwrap_or(0);
+                Some((last.max(floor) + 1).to_be_bytes().to_vec())
+            })
+            .map_err(backend("count id"))?;
+        let id = counted
+            .and_then(|b| <[u8; 8]>::try_from(b.as_ref()).ok())
+            .map(u64::from_be_bytes)
+            .ok_or_else(|| StoreError::Schema(format!("the id counter {key} is not 8 bytes")))?;
         // Durable before it is handed out: an id is never given twice across a crash.
         Store::flush(self)?;
-        Ok(id + 1)
+        Ok(id)
     }
 
     fn check(&self) -> Result<(), StoreError> {
@@ -247,12 +297,34 @@ mod tests {
     }
 
     #[test]
+    fn a_store_without_counters_continues_after_its_highest_ids() {
+        // As a store written by an earlier version (one shared id sequence) looks: records, no counters.
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let s = SledStore::open(dir.path()).unwrap();
+            s.put_job(&job("job-000007")).unwrap();
+            s.put_job(&job("job-000003")).unwrap();
+            s.flush().unwrap();
+        }
+        let s = SledStore::open(dir.path()).unwrap();
+        assert_eq!(s.next_id(IdKind::Job).unwrap(), 8);
+        assert_eq!(s.next_id(IdKind::Job).unwrap(), 9);
+        assert_eq!(s.next_id(IdKind::Worker).unwrap(), 1);
+    }
+
+    #[test]
     fn records_survive_a_reopen() {
         let dir = tempfile::tempdir().unwrap();
         let first_id;
         {
             let s = SledStore::open(dir.path()).unwrap();
-            first_id = s.next_id().unwrap();
+            first_id = s.next_id(IdKind::Job).unwrap();
+            assert_eq!(first_id, 1, "a new store numbers jobs from 1");
+            assert_eq!(
+                s.next_id(IdKind::Worker).unwrap(),
+                1,
+                "workers count on their own"
+            );
             s.put_job(&job("job-1")).unwrap();
             s.put_metric(&metric("job-1", Branch::Sup, 10, 2.0))
                 .unwrap();
@@ -273,7 +345,8 @@ mod tests {
         }
         let s = SledStore::open(dir.path()).unwrap();
         s.check().unwrap();
-        assert!(s.next_id().unwrap() > first_id);
+        assert_eq!(s.next_id(IdKind::Job).unwrap(), first_id + 1);
+        assert_eq!(s.next_id(IdKind::Worker).unwrap(), 2);
         assert_eq!(s.job("job-1").unwrap().unwrap(), job("job-1"));
         assert!(s.job("job-2").unwrap().is_none());
         // job-1's points only (not job-10's), in step order

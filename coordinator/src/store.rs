@@ -18,11 +18,27 @@ pub enum StoreError {
     Schema(String),
 }
 
+/// The kinds of numbered ids the coordinator hands out; each counts on its own (`job-000001`, `w-000001`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IdKind {
+    Job,
+    Worker,
+}
+
+impl IdKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IdKind::Job => "job",
+            IdKind::Worker => "worker",
+        }
+    }
+}
+
 /// Jobs, workers, metrics history, evaluations and the checkpoint index. Writes replace a record with the same
 /// key; reads return records in key order (jobs and workers by id, metrics and checkpoints by branch then step).
 pub trait Store: Send + Sync + 'static {
-    /// A fresh number, unique across restarts (for job and worker ids).
-    fn next_id(&self) -> Result<u64, StoreError>;
+    /// The next number of a kind of id (1, 2, 3, ... per kind), never handed out twice, across restarts too.
+    fn next_id(&self, kind: IdKind) -> Result<u64, StoreError>;
     /// The store answers reads (for readiness probes).
     fn check(&self) -> Result<(), StoreError>;
     /// Write everything to disk.

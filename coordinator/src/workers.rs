@@ -65,7 +65,7 @@ pub struct EvalResult {
 
 impl Coordinator {
     pub fn register(&self, info: WorkerInfo, now: Instant) -> Result<String, CoordError> {
-        let id = format!("w-{:06}", self.store.next_id()?);
+        let id = format!("w-{:06}", self.store.next_id(crate::store::IdKind::Worker)?);
         let at = now_ms();
         let worker = LiveWorker {
             record: WorkerRecord {
