@@ -848,6 +848,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn f32_fields_are_written_as_typed_and_read_back_exactly() {
+        let text = JobSpec::default().to_toml();
+        for line in [
+            "brightness = 0.2\n",
+            "hue = 0.1\n",
+            "noise_std = 0.02\n",
+            "p_flip = 0.5\n",
+        ] {
+            assert!(text.contains(line), "{line:?} not in\n{text}");
+        }
+        let mut s = JobSpec::default();
+        s.sup.augment.contrast = 0.123_456_78;
+        s.unsup.augment.noise_std = 1e-7;
+        assert_eq!(JobSpec::from_toml(&s.to_toml()).unwrap(), s);
+    }
+
+    #[test]
     fn encoder_pretrained_is_model_pretrained() {
         let a = JobSpec::from_toml("[encoder]\npretrained = \"w/resnet18.pth\"\n").unwrap();
         let b = JobSpec::from_toml("[model]\npretrained = \"w/resnet18.pth\"\n").unwrap();

@@ -59,6 +59,13 @@ fn d_noise_std() -> f32 {
     0.02
 }
 
+/// Writes an `f32` field as the shortest decimal that reads back to the same `f32` (`0.2`, not the
+/// `0.20000000298023224` of its exact `f64` value), so specs and `coordinator defaults` read as typed.
+fn shortest_f32<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> {
+    let shortest: f64 = v.to_string().parse().unwrap_or(f64::from(*v));
+    s.serialize_f64(shortest)
+}
+
 /// Which augmentations a branch uses. Defaults are Monodepth2's (flip and jitter with p = 0.5,
 /// brightness/contrast/saturation 0.2, hue 0.1); the instance-aware noise is off by default,
 /// with p = 1 and a pixel-noise σ of 0.02 (our choice: the paper gives no value).
@@ -71,21 +78,21 @@ pub struct AugmentSpec {
     pub color_jitter: bool,
     #[serde(default = "d_false")]
     pub instance_noise: bool,
-    #[serde(default = "d_half")]
+    #[serde(default = "d_half", serialize_with = "shortest_f32")]
     pub p_flip: f32,
-    #[serde(default = "d_half")]
+    #[serde(default = "d_half", serialize_with = "shortest_f32")]
     pub p_jitter: f32,
-    #[serde(default = "d_02")]
+    #[serde(default = "d_02", serialize_with = "shortest_f32")]
     pub brightness: f32,
-    #[serde(default = "d_02")]
+    #[serde(default = "d_02", serialize_with = "shortest_f32")]
     pub contrast: f32,
-    #[serde(default = "d_02")]
+    #[serde(default = "d_02", serialize_with = "shortest_f32")]
     pub saturation: f32,
-    #[serde(default = "d_01")]
+    #[serde(default = "d_01", serialize_with = "shortest_f32")]
     pub hue: f32,
-    #[serde(default = "d_noise_std")]
+    #[serde(default = "d_noise_std", serialize_with = "shortest_f32")]
     pub noise_std: f32,
-    #[serde(default = "d_one")]
+    #[serde(default = "d_one", serialize_with = "shortest_f32")]
     pub p_noise: f32,
 }
 
