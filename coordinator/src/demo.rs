@@ -108,21 +108,39 @@ pub(crate) fn spawn_worker(
 }
 
 /// A coordinator in this process for `demo` and `sweep`, with its own token (from the environment, else a
-/// random one): its workers get it through their environment, never their command line. Returns the
-/// running coordinator, its gRPC URL and the token.
+/// random one): its workers get it through their environment, never their command line.
+pub(crate) struct Local {
+    pub running: serve::Running,
+    pub url: String,
+    pub token: Token,
+    /// Where a random token was written (`DATA_DIR/token`, owner-only), so that client commands can reach
+    /// this coordinator with `MDD_TOKEN_FILE`; `None` when the token came from the environment.
+    pub token_file: Option<PathBuf>,
+}
+
+impl Local {
+    /// The environment a client command needs to talk to this coordinator, as a shell prefix.
+    pub fn client_env(&self) -> String {
+        match &self.token_file {
+            Some(p) => format!("{TOKEN_FILE_ENV}={} ", p.display()),
+            None => String::new(),
+        }
+    }
+}
+
 pub(crate) async fn start_local(
     data_dir: &Path,
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
-) -> anyhow::Result<(serve::Running, String, Token)> {
+) -> anyhow::Result<Local> {
     let config = Config {
         data_dir: data_dir.to_path_buf(),
         data_roots: vec![],
         heartbeat_timeout: Duration::from_secs(15),
     };
-    let token = match Token::from_env().context("reading the service token")? {
-        Some(t) => t,
-        None => Token::random(),
+    let (token, generated) = match Token::from_env().context("reading the service token")? {
+        Some(t) => (t, false),
+        None => (Token::random(), true),
     };
     let running = serve::start(
         config,
@@ -131,8 +149,43 @@ pub(crate) async fn start_local(
         RequireToken::new(Some(token.clone())),
     )
     .await?;
+    let token_file = if generated {
+        Some(write_token_file(data_dir, &token)?)
+    } else {
+        None
+    };
     let url = format!("http://{}", running.grpc_addr);
-    Ok((running, url, token))
+    Ok(Local {
+        running,
+        url,
+        token,
+        token_file,
+    })
+}
+
+/// Writes the token to `DATA_DIR/token`, readable by its owner only.
+fn write_token_file(data_dir: &Path, token: &Token) -> anyhow::Result<PathBuf> {
+    use std::io::Write;
+    let path = data_dir.join("token");
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.mode(0o600);
+    }
+    let mut file = options
+        .open(&path)
+        .with_context(|| format!("cannot write the token file {}", path.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        file.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("cannot make {} owner-only", path.display()))?;
+    }
+    file.write_all(token.expose().as_bytes())
+        .with_context(|| format!("cannot write the token file {}", path.display()))?;
+    Ok(path)
 }
 
 const SHOWN: [&str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];
@@ -144,10 +197,11 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         None => DEFAULT_JOB.to_string(),
     };
     let worker_bin = worker_binary(args.worker_bin.as_deref())?;
-    let (running, url, token) = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
+    let local = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
+    let (url, token) = (local.url.clone(), local.token.clone());
     println!(
         "coordinator: gRPC on {url}, dashboard on http://{}/",
-        running.http_addr
+        local.running.http_addr
     );
     let mut workers = Workers(vec![
         (
@@ -168,8 +222,9 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         .into_inner()
         .job_id;
     println!(
-        "job {job_id} submitted; follow it at http://{}/jobs/{job_id} or with `coordinator watch {job_id}`",
-        running.http_addr
+        "job {job_id} submitted; follow it at http://{}/jobs/{job_id} or with `{}coordinator watch {job_id} --coordinator {url}`",
+        local.running.http_addr,
+        local.client_env()
     );
 
     let started = Instant::now();
@@ -253,18 +308,20 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
     print_validation(&vals);
     println!(
-        "checkpoints: `coordinator export {job_id} --branch unsup -o model.safetensors` (while serving), data in {}",
+        "checkpoints: `{}coordinator export {job_id} --branch unsup -o model.safetensors --coordinator {url}` \
+         (while serving: --keep-serving), data in {}",
+        local.client_env(),
         args.data_dir.display()
     );
     if args.keep_serving {
         println!(
             "serving until Ctrl-C: dashboard on http://{}/",
-            running.http_addr
+            local.running.http_addr
         );
         tokio::signal::ctrl_c().await?;
     }
     drop(workers);
-    running.shutdown().await?;
+    local.running.shutdown().await?;
     if final_state != pb::JobState::Succeeded as i32 {
         bail!("job {job_id} ended {}", state_name(final_state));
     }

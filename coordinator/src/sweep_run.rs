@@ -4,7 +4,7 @@
 //! `--report`). The store stays in `--data-dir`, so `coordinator serve --data-dir` reopens the results.
 
 use crate::client_commands::{self, branch_name, state_name};
-use crate::demo::{spawn_worker, start_local, worker_binary, Workers};
+use crate::demo::{spawn_worker, start_local, worker_binary, Local, Workers};
 use crate::sweep_report::{Split, SweepReport};
 use anyhow::{bail, Context};
 use common::pb;
@@ -55,7 +55,14 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
     let sweep = common::sweep::Sweep::from_toml(&sweep_toml, &[])
         .with_context(|| format!("sweep file {}", args.file.display()))?;
     let worker_bin = worker_binary(args.worker_bin.as_deref())?;
-    let (running, url, token) = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
+    let local = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
+    let client_env = local.client_env();
+    let Local {
+        running,
+        url,
+        token,
+        ..
+    } = local;
     let mut workers = Workers(Vec::new());
     for i in 0..args.pairs {
         for branch in ["sup", "unsup"] {
@@ -180,8 +187,8 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
     }
     if args.keep_serving {
         println!(
-            "serving until Ctrl-C: http://{}/compare?sweep={}",
-            running.http_addr, submitted.sweep
+            "serving until Ctrl-C: http://{}/compare?sweep={}; client commands: `{client_env}coordinator report {} --coordinator {url}`",
+            running.http_addr, submitted.sweep, submitted.sweep
         );
         tokio::signal::ctrl_c().await?;
     }
