@@ -23,6 +23,9 @@ pub struct BenchArgs {
     /// `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Which branches' steps: `both`, `sup` (with the inference timing) or `unsup`.
+    #[arg(long, default_value = "both")]
+    pub branch: String,
 }
 
 struct Config {
@@ -106,6 +109,9 @@ fn samples(data: &dyn Dataset, n: usize) -> Result<Vec<Sample>> {
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
+    if !["both", "sup", "unsup"].contains(&args.branch.as_str()) {
+        anyhow::bail!("--branch must be both, sup or unsup, not {:?}", args.branch);
+    }
     let dev = crate::device::open_device(&args.device)?;
     let place = if dev.is_cpu() {
         format!("{} threads", candle_core::utils::get_num_threads())
@@ -123,7 +129,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "{}x{} b{} e{} d{}",
             c.width, c.height, c.batch, c.encoder_width, c.decoder_width
         );
-        for branch in [Branch::Sup, Branch::Unsup] {
+        for branch in [Branch::Sup, Branch::Unsup]
+            .into_iter()
+            .filter(|b| args.branch == "both" || args.branch == b.to_string())
+        {
             let data = open_job_data(&spec, branch).context("synthetic bench data")?;
             let mut trainer = BranchTrainer::new(&spec, branch, &dev)?;
             if branch == Branch::Sup {
