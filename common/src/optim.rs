@@ -6,6 +6,25 @@
 use candle_core::backprop::GradStore;
 use candle_core::{Result, Tensor, Var};
 
+use crate::ops::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
+
+/// The update as candle ops, for the tensors the in-place kernel does not take (other devices,
+/// dtypes, layouts): PyTorch's `p −= lr/bc1 · m / (√v/√bc2 + ε)`. Returns the new moments.
+pub fn composite_update(
+    p: &Var,
+    m: &Tensor,
+    v: &Tensor,
+    g: &Tensor,
+    c: &AdamCoefficients,
+) -> Result<(Tensor, Tensor)> {
+    let m = ((m * c.beta1)? + (g * (1.0 - c.beta1))?)?.detach();
+    let v = ((v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?.detach();
+    let denom = ((v.sqrt()? * c.inv_sqrt_bc2)? + c.eps)?;
+    let update = ((&m / denom)? * c.step_size)?;
+    p.set(&p.as_tensor().sub(&update)?.detach())?;
+    Ok((m, v))
+}
+
 pub struct Adam {
     /// (name, variable), sorted by name: the order is part of the checkpoint format.
     params: Vec<(String, Var)>,
@@ -44,18 +63,25 @@ impl Adam {
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
+        let coef = AdamCoefficients {
+            beta1: self.beta1,
+            beta2: self.beta2,
+            eps: self.eps,
+            step_size: lr / bc1,
+            inv_sqrt_bc2: 1.0 / bc2.sqrt(),
+        };
         for (i, (_, p)) in self.params.iter().enumerate() {
             let Some(g) = grads.get(p.as_tensor()) else {
                 continue;
             };
             // Gradients can carry the backward graph: the moments must not keep it alive across steps.
             let g = g.detach();
-            let m = ((&self.m[i] * self.beta1)? + (&g * (1.0 - self.beta1))?)?.detach();
-            let v = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
-            // PyTorch: p -= lr/bc1 · m / (√v/√bc2 + ε)
-            let denom = ((v.sqrt()? / bc2.sqrt())? + self.eps)?;
-            let update = ((&m / denom)? * (lr / bc1))?;
-            p.set(&p.as_tensor().sub(&update)?.detach())?;
+            let (m, v) = (&self.m[i], &self.v[i]);
+            if adam_in_place_available(p.as_tensor(), m, v, &g) {
+                adam_update_in_place(p.as_tensor(), m, v, &g, &coef)?;
+                continue;
+            }
+            let (m, v) = composite_update(p, m, v, &g, &coef)?;
             self.m[i] = m;
             self.v[i] = v;
         }
@@ -93,8 +119,9 @@ impl Adam {
                     p.shape()
                 );
             }
-            m.push(mi.to_dtype(p.dtype())?);
-            v.push(vi.to_dtype(p.dtype())?);
+            // Own contiguous copies: the update writes the moments in place.
+            m.push(mi.to_dtype(p.dtype())?.force_contiguous()?);
+            v.push(vi.to_dtype(p.dtype())?.force_contiguous()?);
         }
         self.m = m;
         self.v = v;

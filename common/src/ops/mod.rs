@@ -25,7 +25,10 @@
 //! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
 //!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
 //!   fallback.
+//! * [`adam_update_in_place`]: Adam's update of one parameter as in-place passes over its data
+//!   (not differentiable: the optimiser's step), with `optim::composite_update` as its oracle.
 
+mod adam_update;
 mod batch_norm;
 mod batch_norm_cpu;
 mod box_filter;
@@ -48,6 +51,7 @@ mod resize;
 mod upsample_concat;
 mod upsample_concat_cpu;
 
+pub use adam_update::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
 pub use batch_norm::{
     batch_norm_eval, batch_norm_eval_composite, batch_norm_train, batch_norm_train_composite,
     BatchStats,
