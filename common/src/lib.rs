@@ -4,6 +4,7 @@
 pub mod auth;
 pub mod checkpoint;
 pub mod data;
+pub mod elementwise_pool;
 pub mod evaluate;
 pub mod evaluate_saved;
 pub mod geometry;

@@ -41,6 +41,8 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // Before any thread starts: candle's element-wise pool would spin against rayon's.
+    let candle_on_caller = common::elementwise_pool::keep_candle_elementwise_on_caller();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -48,6 +50,11 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    if candle_on_caller {
+        tracing::debug!(
+            "CANDLE_NUM_THREADS=1: candle's element-wise ops run on the calling thread"
+        );
+    }
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Synth(args)) => cmd_synth::run(&args),
