@@ -359,11 +359,11 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
 /// in parallel (each task accumulates its own partial sum; the partials are added at the end).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
-    let mut dw = vec![T::ZERO; g.co * k];
     if p == 0 {
-        return dw;
+        return vec![T::ZERO; g.co * k];
     }
     if g.is_pointwise() {
+        let mut dw = vec![T::ZERO; g.co * k];
         for_each_pointwise(x, g, |b, col| {
             let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
             matmul(
@@ -412,11 +412,14 @@ pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec
         );
         (acc, col)
     };
-    let sums: Vec<Vec<T>> = tasks
+    let mut sums = tasks
         .par_iter()
         .fold(|| (vec![T::ZERO; g.co * k], Vec::new()), partial)
         .map(|(acc, _)| acc)
-        .collect();
+        .collect::<Vec<Vec<T>>>()
+        .into_iter();
+    // The first partial sum is the result's buffer (no zeroed buffer to add it to).
+    let mut dw = sums.next().unwrap_or_else(|| vec![T::ZERO; g.co * k]);
     for s in sums {
         for (d, v) in dw.iter_mut().zip(s) {
             *d += v;
