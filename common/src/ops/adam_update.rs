@@ -157,7 +157,7 @@ impl InplaceOp2 for MomentUpdate {
 /// `p ← p − m / (√v·(1/√bc2) + ε) · (lr/bc1)`.
 struct ParamUpdate(AdamCoefficients);
 
-trait Sqrt: Real + std::ops::Div<Output = Self> {
+trait Sqrt: Real + std::ops::Div<Output = Self> + std::ops::SubAssign {
     fn sqrt_(self) -> Self;
 }
 impl Sqrt for f32 {
@@ -204,7 +204,7 @@ fn param_typed<T: Sqrt>(
     let run = |p: &mut [T], m: &[T], v: &[T]| {
         for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
             let denom = v.sqrt_() * inv + eps;
-            *p = *p - (m / denom) * step;
+            *p -= (m / denom) * step;
         }
     };
     if p.len() < PAR_MIN {
