@@ -26,8 +26,12 @@ pub struct BenchArgs {
     /// Which branches' steps: `both`, `sup` (with the inference timing) or `unsup`.
     #[arg(long, default_value = "both")]
     pub branch: String,
+    /// Batch size instead of the configurations' own (e.g. `--only full --batch 12`, the paper's batch).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub batch: Option<u16>,
 }
 
+#[derive(Clone, Copy)]
 struct Config {
     name: &'static str,
     width: usize,
@@ -124,6 +128,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         .iter()
         .filter(|c| args.only == "all" || args.only == c.name)
     {
+        let c = &Config {
+            batch: args.batch.map_or(c.batch, usize::from),
+            ..*c
+        };
         let spec = spec_for(c)?;
         let label = format!(
             "{}x{} b{} e{} d{}",
