@@ -10,6 +10,8 @@ use common::spec::{Branch, JobSpec};
 use common::train::{BranchTrainer, TrainError};
 use std::collections::BTreeMap;
 
+mod support;
+
 const SPEC: &str = r#"
 kind = "mutual"
 seed = 3
@@ -48,13 +50,9 @@ impl Peer for Mirror {
 /// The learnable tensors of a checkpoint (BatchNorm running statistics left out: they follow the forward
 /// pass, which runs before the loss is known).
 fn weights(t: &BranchTrainer) -> BTreeMap<String, Vec<u8>> {
-    let bytes = t.save_checkpoint().unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors()
-        .into_iter()
-        .filter(|(name, _)| !name.contains("running_"))
-        .map(|(name, v)| (name, v.data().to_vec()))
-        .collect()
+    let mut all = support::checkpoint_tensors(t);
+    all.retain(|name, _| !name.contains("running_"));
+    all
 }
 
 #[test]

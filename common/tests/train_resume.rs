@@ -6,7 +6,9 @@ use candle_core::Device;
 use common::job::open_job_data;
 use common::spec::{Branch, JobSpec};
 use common::train::BranchTrainer;
-use std::collections::BTreeMap;
+
+mod support;
+use support::checkpoint_tensors as tensors;
 
 const SPEC: &str = r#"
 kind = "mutual"
@@ -25,16 +27,6 @@ steps = 10
 batch_size = 2
 lr = 1e-3
 "#;
-
-/// Every tensor of a checkpoint, by name.
-fn tensors(t: &BranchTrainer) -> BTreeMap<String, Vec<u8>> {
-    let bytes = t.save_checkpoint().unwrap();
-    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    st.tensors()
-        .into_iter()
-        .map(|(name, v)| (name, v.data().to_vec()))
-        .collect()
-}
 
 #[test]
 fn a_restored_trainer_takes_the_same_next_step() {

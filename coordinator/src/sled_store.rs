@@ -112,14 +112,7 @@ fn highest_number(tree: &sled::Tree) -> Result<u64, StoreError> {
     for key in tree.iter().keys() {
         let key = key.map_err(backend("scan ids"))?;
         let text = String::from_utf8_lossy(&key);
-        let digits: String = text
-            .chars()
-            .rev()
-            .take_while(|c| c.is_ascii_digit())
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
+        let digits = &text[text.trim_end_matches(|c: char| c.is_ascii_digit()).len()..];
         if let Ok(n) = digits.parse::<u64>() {
             highest = highest.max(n);
         }

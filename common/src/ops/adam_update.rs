@@ -9,7 +9,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Result, Tensor};
 use rayon::prelude::*;
 
-use super::cpu_kernel::{contiguous, has_cpu_kernel, unsupported, Real};
+use super::cpu_kernel::{contiguous, contiguous_mut, has_cpu_kernel, unsupported, Real};
 use super::OpsError;
 
 /// Below this many elements a pass runs on the calling thread.
@@ -116,12 +116,8 @@ fn moment_typed<T: Real>(
     g: &[T],
     gl: &Layout,
 ) -> Result<()> {
-    let (start, end) = xl.contiguous_offsets().ok_or_else(|| OpsError::Mismatch {
-        op: "adam_update",
-        detail: "internal: moment is not contiguous".into(),
-    })?;
+    let x = contiguous_mut("adam_update", x, xl)?;
     let g = contiguous("adam_update", g, gl)?;
-    let x = &mut x[start..end];
     if x.len() != g.len() {
         Err(OpsError::Mismatch {
             op: "adam_update",
@@ -157,21 +153,7 @@ impl InplaceOp2 for MomentUpdate {
 /// `p ← p − m / (√v·(1/√bc2) + ε) · (lr/bc1)`.
 struct ParamUpdate(AdamCoefficients);
 
-trait Sqrt: Real + std::ops::Div<Output = Self> + std::ops::SubAssign {
-    fn sqrt_(self) -> Self;
-}
-impl Sqrt for f32 {
-    fn sqrt_(self) -> Self {
-        self.sqrt()
-    }
-}
-impl Sqrt for f64 {
-    fn sqrt_(self) -> Self {
-        self.sqrt()
-    }
-}
-
-fn param_typed<T: Sqrt>(
+fn param_typed<T: Real>(
     c: &AdamCoefficients,
     p: &mut [T],
     pl: &Layout,
@@ -180,13 +162,9 @@ fn param_typed<T: Sqrt>(
     v: &[T],
     vl: &Layout,
 ) -> Result<()> {
-    let (start, end) = pl.contiguous_offsets().ok_or_else(|| OpsError::Mismatch {
-        op: "adam_update",
-        detail: "internal: parameter is not contiguous".into(),
-    })?;
+    let p = contiguous_mut("adam_update", p, pl)?;
     let m = contiguous("adam_update", m, ml)?;
     let v = contiguous("adam_update", v, vl)?;
-    let p = &mut p[start..end];
     if p.len() != m.len() || p.len() != v.len() {
         Err(OpsError::Mismatch {
             op: "adam_update",
@@ -203,7 +181,7 @@ fn param_typed<T: Sqrt>(
     let eps = T::from_f64(c.eps);
     let run = |p: &mut [T], m: &[T], v: &[T]| {
         for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
-            let denom = v.sqrt_() * inv + eps;
+            let denom = v.sqrt() * inv + eps;
             *p -= (m / denom) * step;
         }
     };

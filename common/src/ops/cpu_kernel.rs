@@ -3,7 +3,7 @@
 
 use super::OpsError;
 use candle_core::{DType, Layout, Result, Storage, Tensor, WithDType};
-use std::ops::{Add, AddAssign, Mul, Sub};
+use std::ops::{Add, AddAssign, Div, Mul, Sub, SubAssign};
 
 /// The float types the kernels run on (f32, f64); `WithDType::from_f64` converts constants.
 pub(crate) trait Real:
@@ -15,7 +15,9 @@ pub(crate) trait Real:
     + Add<Output = Self>
     + Sub<Output = Self>
     + Mul<Output = Self>
+    + Div<Output = Self>
     + AddAssign
+    + SubAssign
     + 'static
 {
     const ZERO: Self;
@@ -26,6 +28,7 @@ pub(crate) trait Real:
     fn floor_index_nonneg(self) -> isize;
     /// `exp(self) − 1`, accurate near 0.
     fn exp_m1(self) -> Self;
+    fn sqrt(self) -> Self;
 }
 
 impl Real for f32 {
@@ -40,6 +43,9 @@ impl Real for f32 {
     fn exp_m1(self) -> Self {
         self.exp_m1()
     }
+    fn sqrt(self) -> Self {
+        self.sqrt()
+    }
 }
 
 impl Real for f64 {
@@ -53,6 +59,9 @@ impl Real for f64 {
     }
     fn exp_m1(self) -> Self {
         self.exp_m1()
+    }
+    fn sqrt(self) -> Self {
+        self.sqrt()
     }
 }
 
@@ -82,6 +91,21 @@ pub(crate) fn contiguous<'a, T>(
         None => Err(OpsError::Mismatch {
             op,
             detail: "internal: custom op got a non-contiguous tensor".into(),
+        })?,
+    }
+}
+
+/// The part of `data` a contiguous layout covers, for a kernel that writes it in place.
+pub(crate) fn contiguous_mut<'a, T>(
+    op: &'static str,
+    data: &'a mut [T],
+    layout: &Layout,
+) -> Result<&'a mut [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&mut data[start..end]),
+        None => Err(OpsError::Mismatch {
+            op,
+            detail: "internal: in-place op got a non-contiguous tensor".into(),
         })?,
     }
 }
