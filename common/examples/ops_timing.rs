@@ -10,7 +10,7 @@
 //! the lines whose name contains it: "custom", "composite", "pool", ...).
 
 use candle_core::{Device, Tensor, Var};
-use common::ops::{
+use mdd_common::ops::{
     box_filter3x3, max_pool3x3_s2, max_pool3x3_s2_composite, reflect_mean3x3, reflect_pad2d,
     resize_bilinear, sample_bilinear_composite, sample_bilinear_custom,
 };

@@ -1,7 +1,6 @@
-//! Everything the coordinator and the workers share: the job spec, the networks and the differentiable ops
-//! candle lacks, geometry, losses, metrics, data, checkpoints, the branch trainer and the generated gRPC code.
+//! The method: the networks and the differentiable ops candle lacks, geometry, losses, metrics and the
+//! evaluation protocol, data, the job spec, checkpoints and the branch trainer. Nothing here knows the wire.
 
-pub mod auth;
 pub mod checkpoint;
 pub mod data;
 pub mod elementwise_pool;
@@ -17,12 +16,9 @@ pub mod model;
 pub mod npy;
 pub mod ops;
 pub mod optim;
-pub mod pb;
 pub mod peer;
 pub mod predict;
 pub mod pretrained;
 pub mod spec;
-pub mod sweep;
-pub mod tls;
 pub mod train;
 pub mod viz;

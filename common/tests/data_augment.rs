@@ -2,8 +2,8 @@
 
 use std::collections::BTreeMap;
 
-use common::data::augment::instance_noise;
-use common::data::{
+use mdd_common::data::augment::instance_noise;
+use mdd_common::data::{
     augment, AugmentSpec, DepthMap, FrameId, Image, JitterParams, Mask, Sample, Side,
 };
 use rand::{Rng, SeedableRng};

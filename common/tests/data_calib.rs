@@ -2,8 +2,8 @@
 
 use std::path::Path;
 
-use common::data::calib::{scale_intrinsics, CalibFile, Calibration};
-use common::data::DataError;
+use mdd_common::data::calib::{scale_intrinsics, CalibFile, Calibration};
+use mdd_common::data::DataError;
 
 const CAM: &str = "calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02

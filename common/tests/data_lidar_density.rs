@@ -1,11 +1,11 @@
 //! The simulated HDL-64E scan at KITTI's 1242×375: a few per cent of the pixels, nothing above
 //! the top beam, nothing on the sky.
 
-use common::data::calib::Calibration;
-use common::data::synthetic::render::render_view;
-use common::data::synthetic::shapes::V3;
-use common::data::velodyne::project_to_depth;
-use common::data::SyntheticConfig;
+use mdd_common::data::calib::Calibration;
+use mdd_common::data::synthetic::render::render_view;
+use mdd_common::data::synthetic::shapes::V3;
+use mdd_common::data::velodyne::project_to_depth;
+use mdd_common::data::SyntheticConfig;
 use std::path::Path;
 
 #[test]

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 use std::path::Path;
 
-use common::npy::{
+use mdd_common::npy::{
     from_npy_bytes, parse_header, read_npz_from, to_npy_bytes, write_npz_to, NpyArray, NpyData,
     NpyError,
 };

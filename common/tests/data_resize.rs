@@ -1,7 +1,7 @@
 //! Image and depth resizing.
 
-use common::data::resize::{resize_depth_nearest, resize_image, resize_mask_nearest};
-use common::data::{DepthMap, Image, Mask};
+use mdd_common::data::resize::{resize_depth_nearest, resize_image, resize_mask_nearest};
+use mdd_common::data::{DepthMap, Image, Mask};
 
 #[test]
 fn constant_image_stays_constant() {

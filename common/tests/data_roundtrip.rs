@@ -5,11 +5,11 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::data::calib::Calibration;
-use common::data::image_io::read_depth_png;
-use common::data::kitti::KittiLayout;
-use common::data::synthetic::writer::{split_dir, write_dataset};
-use common::data::{
+use mdd_common::data::calib::Calibration;
+use mdd_common::data::image_io::read_depth_png;
+use mdd_common::data::kitti::KittiLayout;
+use mdd_common::data::synthetic::writer::{split_dir, write_dataset};
+use mdd_common::data::{
     DataConfig, DataError, Dataset, FrameId, GtSource, KittiDataset, Sample, SparseSource, Split,
     SyntheticConfig, SyntheticDataset,
 };
@@ -181,7 +181,7 @@ fn round_trip_through_kitti_loaders() {
     assert!((calib.baseline() - 0.54).abs() < 1e-12);
 
     // 6. gt_depths.npz holds the dense GT of the test lines.
-    let npz = common::npy::read_npz(&split_dir(root).join("gt_depths.npz")).expect("npz");
+    let npz = mdd_common::npy::read_npz(&split_dir(root).join("gt_depths.npz")).expect("npz");
     let gt = &npz["data"];
     let test = SyntheticDataset::new(cfg.clone(), Split::Test, data.clone()).expect("test");
     assert_eq!(gt.shape, vec![test.len(), 96, 320]);

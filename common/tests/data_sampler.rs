@@ -2,8 +2,8 @@
 
 use std::collections::BTreeSet;
 
-use common::data::batch_indices;
-use common::data::sampler::{epoch_permutation, steps_per_epoch};
+use mdd_common::data::batch_indices;
+use mdd_common::data::sampler::{epoch_permutation, steps_per_epoch};
 
 #[test]
 fn same_seed_and_step_give_the_same_batch() {

@@ -2,8 +2,8 @@
 
 use std::path::Path;
 
-use common::data::split::{format_split, parse_split};
-use common::data::{DataError, Side, SplitLine};
+use mdd_common::data::split::{format_split, parse_split};
+use mdd_common::data::{DataError, Side, SplitLine};
 
 #[test]
 fn parses_monodepth2_lines() {

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use common::data::calib::Calibration;
-use common::data::velodyne::{bin_bytes, parse_bin, project_to_depth};
+use mdd_common::data::calib::Calibration;
+use mdd_common::data::velodyne::{bin_bytes, parse_bin, project_to_depth};
 
 /// A 10×5 camera with f = 10 and (1-based) principal point (5, 3); the velodyne axes map to
 /// the camera's (x = −y_velo, y = −z_velo, z = x_velo) with translation `t`.

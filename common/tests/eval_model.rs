@@ -6,16 +6,16 @@
 use std::collections::BTreeMap;
 
 use candle_core::{Device, Tensor};
-use common::data::{DataError, Dataset, DepthMap, FrameId, Image, Sample, Side};
-use common::evaluate::{evaluate_model, evaluate_model_with_progress, EvalError};
-use common::geometry::disp_to_depth;
-use common::metrics::{
+use mdd_common::data::{DataError, Dataset, DepthMap, FrameId, Image, Sample, Side};
+use mdd_common::evaluate::{evaluate_model, evaluate_model_with_progress, EvalError};
+use mdd_common::geometry::disp_to_depth;
+use mdd_common::metrics::{
     compute_aucs, flip_horizontal, post_process_disparity, prepare_image, resize_inter_linear,
     EvalOptions, EvalSplit, MapView,
 };
-use common::model::DepthNet;
-use common::spec::{Branch, JobSpec};
-use common::train::BranchTrainer;
+use mdd_common::model::DepthNet;
+use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::train::BranchTrainer;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -10,10 +10,10 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use common::data::DepthMap;
-use common::evaluate_saved::{evaluate_saved_files, load_gt_depths, SavedEvalError};
-use common::metrics::{DepthMetrics, EvalOptions, EvalSplit};
-use common::npy::{to_npy_bytes, write_npy, NpyArray, NpyData, NpyError};
+use mdd_common::data::DepthMap;
+use mdd_common::evaluate_saved::{evaluate_saved_files, load_gt_depths, SavedEvalError};
+use mdd_common::metrics::{DepthMetrics, EvalOptions, EvalSplit};
+use mdd_common::npy::{to_npy_bytes, write_npy, NpyArray, NpyData, NpyError};
 
 // ---------------------------------------------------------------------------------------------------------
 // The ground truth of make_gt_fixture.py, rebuilt from its formulas.

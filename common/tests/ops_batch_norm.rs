@@ -3,10 +3,10 @@
 //! statistics of the `BatchNorm2d` module.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::gradcheck::check_gradient;
-use common::init::SeededVarMap;
-use common::model::BatchNorm2d;
-use common::ops::{
+use mdd_common::gradcheck::check_gradient;
+use mdd_common::init::SeededVarMap;
+use mdd_common::model::BatchNorm2d;
+use mdd_common::ops::{
     batch_norm_eval, batch_norm_eval_composite, batch_norm_train, batch_norm_train_composite,
 };
 use rand::{Rng, SeedableRng};

@@ -3,8 +3,8 @@
 //! bias, fused ELU) and against finite differences in f64.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::gradcheck::check_gradient;
-use common::ops::{conv2d, conv2d_composite, ConvSpec, Padding};
+use mdd_common::gradcheck::check_gradient;
+use mdd_common::ops::{conv2d, conv2d_composite, ConvSpec, Padding};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

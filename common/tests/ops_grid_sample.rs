@@ -2,8 +2,8 @@
 //! near and on the borders), agreement with the composite oracle, and known values.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::gradcheck::{check_gradient, GradCheck};
-use common::ops::{sample_bilinear, sample_bilinear_composite, sample_bilinear_custom};
+use mdd_common::gradcheck::{check_gradient, GradCheck};
+use mdd_common::ops::{sample_bilinear, sample_bilinear_composite, sample_bilinear_custom};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

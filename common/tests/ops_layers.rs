@@ -3,8 +3,8 @@
 //! finite-difference gradients.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::gradcheck::check_gradient;
-use common::ops::{
+use mdd_common::gradcheck::check_gradient;
+use mdd_common::ops::{
     box_filter3x3, max_pool3x3_s2, max_pool3x3_s2_composite, reflect_mean3x3, reflect_pad2d,
     resize_bilinear, upsample_nearest2x,
 };

@@ -2,8 +2,8 @@
 //! (forward and both gradients) and finite differences.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::gradcheck::check_gradient;
-use common::ops::{upsample2x_concat, upsample2x_concat_composite};
+use mdd_common::gradcheck::check_gradient;
+use mdd_common::ops::{upsample2x_concat, upsample2x_concat_composite};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -3,8 +3,8 @@
 //! passes; what the kernel refuses; and the composite oracle on a hand example.
 
 use candle_core::{DType, Device, Tensor, Var};
-use common::ops::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
-use common::optim::{composite_update, Adam};
+use mdd_common::ops::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
+use mdd_common::optim::{composite_update, Adam};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

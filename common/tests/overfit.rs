@@ -4,11 +4,11 @@
 use std::time::Duration;
 
 use candle_core::Device;
-use common::data::batch_indices;
-use common::job::open_job_data;
-use common::peer::InProcessPeer;
-use common::spec::{Branch, JobSpec};
-use common::train::BranchTrainer;
+use mdd_common::data::batch_indices;
+use mdd_common::job::open_job_data;
+use mdd_common::peer::InProcessPeer;
+use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::train::BranchTrainer;
 
 /// The criterion.
 const TOTAL_FACTOR: f64 = 5.0;

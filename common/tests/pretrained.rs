@@ -6,9 +6,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use common::init::SeededVarMap;
-use common::model::{DepthNet, DepthNetConfig, PoseNet};
-use common::pretrained::{load_pretrained_encoder, read_state_dict, PretrainedError};
+use mdd_common::init::SeededVarMap;
+use mdd_common::model::{DepthNet, DepthNetConfig, PoseNet};
+use mdd_common::pretrained::{load_pretrained_encoder, read_state_dict, PretrainedError};
 
 const TINY_WIDTH: f64 = 0.005;
 /// Tensors of an encoder: conv1 + bn1 (5), 16 block convs and bns (16 + 64), 3 downsample pairs (3 + 12).
@@ -316,9 +316,9 @@ fn unreadable_and_unknown_files_are_named() {
 /// branch a worker trains, and the pose network's encoder of an unsup branch (conv1 tiled over two frames).
 #[test]
 fn job_spec_encoder_pretrained_initialises_the_trainers_encoders() {
-    use common::checkpoint;
-    use common::spec::{Branch, JobSpec};
-    use common::train::BranchTrainer;
+    use mdd_common::checkpoint;
+    use mdd_common::spec::{Branch, JobSpec};
+    use mdd_common::train::BranchTrainer;
     for file in ["resnet18_tiny.safetensors", "resnet18_tiny.pth"] {
         let path = fixture(file);
         let text = format!(

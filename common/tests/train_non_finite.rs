@@ -3,11 +3,11 @@
 //! clear reason; a non-finite input pixel is refused up front, naming the sample.
 
 use candle_core::Device;
-use common::data::FrameId;
-use common::job::open_job_data;
-use common::peer::{Peer, PeerError, Prediction};
-use common::spec::{Branch, JobSpec};
-use common::train::{BranchTrainer, TrainError};
+use mdd_common::data::FrameId;
+use mdd_common::job::open_job_data;
+use mdd_common::peer::{Peer, PeerError, Prediction};
+use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::train::{BranchTrainer, TrainError};
 use std::collections::BTreeMap;
 
 mod support;

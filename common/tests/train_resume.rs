@@ -3,9 +3,9 @@
 //! place, so the restored ones must be the trainer's own copies).
 
 use candle_core::Device;
-use common::job::open_job_data;
-use common::spec::{Branch, JobSpec};
-use common::train::BranchTrainer;
+use mdd_common::job::open_job_data;
+use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::train::BranchTrainer;
 
 mod support;
 use support::checkpoint_tensors as tensors;

@@ -2,19 +2,19 @@
 //! photometric error than with a wrong depth; the identity pose returns the image.
 
 use candle_core::{DType, Device, Tensor};
-use common::data::{
+use mdd_common::data::{
     DataConfig, Dataset, FrameId, GtSource, Side, Split, SyntheticConfig, SyntheticDataset,
 };
-use common::geometry::{
+use mdd_common::geometry::{
     backproject, identity4, invert_intrinsics, mats_to_tensor, pixel_grid, project,
     stereo_transform,
 };
-use common::losses::photometric_error;
-use common::ops::sample_bilinear;
+use mdd_common::losses::photometric_error;
+use mdd_common::ops::sample_bilinear;
 
 fn warp_error(
     depth: &[f32],
-    sample: &common::data::Sample,
+    sample: &mdd_common::data::Sample,
     source: FrameId,
     t: [[f32; 4]; 4],
 ) -> f32 {

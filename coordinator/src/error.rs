@@ -1,9 +1,9 @@
 //! What the coordinator's operations can fail with; the gRPC layer maps each kind to a status code.
 
-use crate::blobs::BlobError;
-use crate::rendezvous::ExchangeError;
+use crate::state::rendezvous::ExchangeError;
+use crate::store::blobs::BlobError;
 use crate::store::StoreError;
-use common::spec::SpecError;
+use mdd_common::spec::SpecError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum CoordError {

@@ -1,38 +1,18 @@
-//! The coordinator of the mutual-distillation depth training service: job and worker gRPC services, the
-//! store, checkpoint blobs, the scheduler, the exchange rendezvous, and the client commands.
+//! The coordinator of the mutual-distillation depth training service.
 //!
-//! `state::Coordinator` is the shared state; `jobs`, `workers`, `exchange`, `checkpoints` and `scheduler`
-//! hold its operations; `job_service` and `worker_service` translate gRPC to them; `http` serves the probes
-//! and the dashboard (`dashboard/`).
+//! - [`state`]: the shared [`state::Coordinator`] and its operations (jobs, workers, scheduler, the exchange
+//!   rendezvous, checkpoints, the live view for the dashboard, events).
+//! - [`grpc`]: the job and worker services, authentication, rate limiting and the wire conversions.
+//! - [`store`]: the `Store` trait, its sled implementation, the persisted records and checkpoint blobs.
+//! - [`http`] and [`dashboard`]: probes, pages, JSON API and Prometheus metrics.
+//! - [`sweep`]: sweep files and their reports; [`commands`]: `serve`, the client commands, `demo`, `sweep`,
+//!   `bench-exchange`.
 
-pub mod auth;
-pub mod bench_exchange;
-pub mod blobs;
-pub mod checkpoints;
-pub mod client_commands;
+pub mod commands;
 pub mod dashboard;
-pub mod demo;
 pub mod error;
-pub mod events;
-pub mod exchange;
-pub mod fault_hook;
-pub mod histogram;
+pub mod grpc;
 pub mod http;
-pub mod job_service;
-pub mod jobs;
-pub mod live;
-pub mod rate_limit;
-pub mod records;
-pub mod registry;
-pub mod rendezvous;
-pub mod scheduler;
-pub mod serve;
-pub mod sled_store;
 pub mod state;
 pub mod store;
-pub mod sweep_report;
-pub mod sweep_run;
-pub mod token_bucket;
-pub mod wire;
-pub mod worker_service;
-pub mod workers;
+pub mod sweep;

@@ -2,10 +2,12 @@
 
 use anyhow::{bail, Context};
 use clap::{Args, Parser, Subcommand};
-use common::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
-use common::spec::Branch;
-use mdd_coordinator::auth::RequireToken;
-use mdd_coordinator::{bench_exchange, client_commands, demo, rate_limit, serve, state};
+use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
+use mdd_common::spec::Branch;
+use mdd_coordinator::commands::{bench_exchange, client as client_commands, demo, serve};
+use mdd_coordinator::grpc::auth::RequireToken;
+use mdd_coordinator::grpc::rate_limit;
+use mdd_coordinator::state;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -20,7 +22,7 @@ struct Cli {
     #[command(subcommand)]
     command: Command,
     /// Client commands: the CA certificate (PEM) to trust for an https:// coordinator.
-    #[arg(long, global = true, env = common::tls::TLS_CA_ENV)]
+    #[arg(long, global = true, env = mdd_api::tls::TLS_CA_ENV)]
     tls_ca: Option<PathBuf>,
 }
 
@@ -54,7 +56,7 @@ enum Command {
         sweep: String,
         /// `test` (the held-out drives) or `val` (what to choose hyperparameters on).
         #[arg(long, value_enum, default_value = "test")]
-        split: mdd_coordinator::sweep_report::Split,
+        split: mdd_coordinator::sweep::report::Split,
         /// JSON instead of a Markdown table.
         #[arg(long)]
         json: bool,
@@ -63,7 +65,7 @@ enum Command {
     },
     /// Run a sweep file end to end on this machine: a coordinator, N sup/unsup worker pairs, every job of
     /// the sweep, then its report.
-    Sweep(mdd_coordinator::sweep_run::SweepArgs),
+    Sweep(mdd_coordinator::commands::sweep::SweepArgs),
     /// List jobs.
     Jobs {
         #[command(flatten)]
@@ -216,7 +218,7 @@ fn main() -> anyhow::Result<()> {
                 json,
                 conn,
             } => client_commands::report(&conn.coordinator, &sweep, split, json).await,
-            Command::Sweep(a) => mdd_coordinator::sweep_run::run(a).await,
+            Command::Sweep(a) => mdd_coordinator::commands::sweep::run(a).await,
             Command::Jobs { conn } => client_commands::jobs(&conn.coordinator).await,
             Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
             Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,
@@ -230,7 +232,7 @@ fn main() -> anyhow::Result<()> {
             } => client_commands::export(&conn.coordinator, &job, branch, step, &output).await,
             Command::Demo(a) => demo::run(a).await,
             Command::Defaults => {
-                print!("{}", common::spec::JobSpec::default().to_toml());
+                print!("{}", mdd_common::spec::JobSpec::default().to_toml());
                 Ok(())
             }
             Command::BenchExchange(a) => bench_exchange::run(a).await,

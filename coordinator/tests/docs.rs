@@ -1,6 +1,6 @@
 //! What README.md and examples/ promise about job specs stays true.
 
-use common::spec::{DataSource, JobSpec};
+use mdd_common::spec::{DataSource, JobSpec};
 use std::path::Path;
 
 fn repo() -> &'static Path {

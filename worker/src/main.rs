@@ -1,15 +1,11 @@
 //! The worker binary: training (`worker --branch sup|unsup --coordinator URL [--threads N]`) and tool
 //! subcommands.
 
-mod client;
-mod cmd_bench;
-mod cmd_eval;
-mod cmd_predict;
-mod cmd_synth;
+mod commands;
 mod device;
-mod grpc_peer;
-mod health;
-mod run_loop;
+mod train;
+
+use train::run_loop;
 
 use clap::{Parser, Subcommand};
 
@@ -31,18 +27,18 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Write the synthetic KITTI-like dataset to disk.
-    Synth(cmd_synth::SynthArgs),
+    Synth(commands::synth::SynthArgs),
     /// Time one branch's inference and training step, and the bilinear sampler (use a release build).
-    Bench(cmd_bench::BenchArgs),
+    Bench(commands::bench::BenchArgs),
     /// Depth metrics (Monodepth2's protocol) and AUSE/AURG of a checkpoint on a split, or of saved predictions.
-    Eval(cmd_eval::EvalArgs),
+    Eval(commands::eval::EvalArgs),
     /// Depth and uncertainty maps for your own images, at their own resolution.
-    Predict(cmd_predict::PredictArgs),
+    Predict(commands::predict::PredictArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     // Before any thread starts: candle's element-wise pool would spin against rayon's.
-    let candle_on_caller = common::elementwise_pool::keep_candle_elementwise_on_caller();
+    let candle_on_caller = mdd_common::elementwise_pool::keep_candle_elementwise_on_caller();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -57,10 +53,10 @@ fn main() -> anyhow::Result<()> {
     }
     let cli = Cli::parse();
     match cli.command {
-        Some(Command::Synth(args)) => cmd_synth::run(&args),
-        Some(Command::Bench(args)) => cmd_bench::run(&args),
-        Some(Command::Eval(args)) => cmd_eval::run(&args),
-        Some(Command::Predict(args)) => cmd_predict::run(&args),
+        Some(Command::Synth(args)) => commands::synth::run(&args),
+        Some(Command::Bench(args)) => commands::bench::run(&args),
+        Some(Command::Eval(args)) => commands::eval::run(&args),
+        Some(Command::Predict(args)) => commands::predict::run(&args),
         None => run_loop::run(&cli.train),
     }
 }

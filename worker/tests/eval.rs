@@ -5,11 +5,11 @@ mod support;
 
 use std::collections::BTreeMap;
 
-use common::data::synthetic::writer::write_dataset;
-use common::data::SyntheticConfig;
-use common::evaluate_saved::evaluate_saved_files;
-use common::metrics::{EvalOptions, EvalSplit};
-use common::npy::{write_npy, write_npz, NpyArray, NpyData};
+use mdd_common::data::synthetic::writer::write_dataset;
+use mdd_common::data::SyntheticConfig;
+use mdd_common::evaluate_saved::evaluate_saved_files;
+use mdd_common::metrics::{EvalOptions, EvalSplit};
+use mdd_common::npy::{write_npy, write_npz, NpyArray, NpyData};
 use support::{text, tiny_checkpoint, worker, TempDir};
 
 fn json(o: &std::process::Output) -> serde_json::Value {

@@ -6,8 +6,8 @@ mod support;
 
 use std::path::Path;
 
-use common::npy::read_npy;
 use image::{DynamicImage, GrayImage, ImageFormat, Rgb, RgbImage, Rgba, RgbaImage};
+use mdd_common::npy::read_npy;
 use support::{text, tiny_checkpoint, worker, TempDir};
 
 /// A deterministic colourful pattern.

@@ -1,6 +1,6 @@
 //! What several test files of the common crate share.
 
-use common::train::BranchTrainer;
+use mdd_common::train::BranchTrainer;
 use std::collections::BTreeMap;
 
 /// Every tensor of a trainer's checkpoint (weights, BatchNorm statistics, Adam moments), by name, as

@@ -13,7 +13,7 @@ use super::compare::{self, BranchChoice, Comparison};
 use super::sample_row::{ImageKind, SampleRow};
 use super::views::{self, JobDetail, JobSummary, WorkerSummary};
 use super::Dashboard;
-use crate::records::{now_ms, EvalRecord, JobRecord, MetricRecord};
+use crate::store::records::{now_ms, EvalRecord, JobRecord, MetricRecord};
 use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};

@@ -3,9 +3,9 @@
 //! The final branch is the unsup one when the job trains it (the paper takes the unsup network as the final
 //! model), else sup; a caller may ask for one branch instead.
 
-use crate::records::{EvalRecord, EvalSplit, JobRecord};
-use common::spec::Branch;
-use common::sweep::{summarise, MemberResult, SummaryLine};
+use crate::store::records::{EvalRecord, EvalSplit, JobRecord};
+use crate::sweep::spec::{summarise, MemberResult, SummaryLine};
+use mdd_common::spec::Branch;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -167,8 +167,8 @@ pub fn compare(jobs: &[JobRecord], choice: BranchChoice) -> Comparison {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::records::{JobState, PerBranch};
-    use common::spec::JobKind;
+    use crate::store::records::{JobState, PerBranch};
+    use mdd_common::spec::JobKind;
 
     fn eval(branch: Branch, split: EvalSplit, step: u64, m: &[(&str, f64)]) -> EvalRecord {
         EvalRecord {

@@ -2,7 +2,7 @@
 //! family, then its samples with escaped label values. A family without samples is left out (as Prometheus'
 //! own client libraries do for label vectors with no children).
 
-use crate::histogram::HistogramSnapshot;
+use crate::state::histogram::HistogramSnapshot;
 use std::fmt::Write;
 
 /// The content type of the text format.
@@ -87,7 +87,7 @@ impl Exposition {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::histogram::Histogram;
+    use crate::state::histogram::Histogram;
 
     #[test]
     fn families_samples_and_escapes() {

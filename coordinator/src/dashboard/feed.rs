@@ -3,8 +3,8 @@
 
 use super::sample_row;
 use super::Dashboard;
-use crate::events::Event;
-use crate::records::MetricRecord;
+use crate::state::events::Event;
+use crate::store::records::MetricRecord;
 use anyhow::Context;
 use std::sync::Arc;
 use tokio::sync::{broadcast, watch};

@@ -1,10 +1,10 @@
 //! The dashboard's pictures, made from what the coordinator already receives: the first sample of a branch's
 //! exchanged (or previewed) f16 maps coloured with the paper's colour maps — magma on disparity for depth, hot
-//! on log σ for uncertainty (`common::viz`) — and the input thumbnail a worker sends with its metrics.
+//! on log σ for uncertainty (`mdd_common::viz`) — and the input thumbnail a worker sends with its metrics.
 
-use crate::rendezvous::{MapDType, Maps};
+use crate::state::rendezvous::{MapDType, Maps};
 use bytes::Bytes;
-use common::viz::{self, VizError};
+use mdd_common::viz::{self, VizError};
 
 /// A PNG and its size.
 #[derive(Clone, Debug, PartialEq)]

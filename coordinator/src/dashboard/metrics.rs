@@ -6,8 +6,8 @@ use super::exposition::Exposition;
 use super::progress::ProgressTracker;
 use super::views::{self, JobSummary};
 use crate::error::CoordError;
-use crate::records::{JobState, MetricRecord};
 use crate::state::Coordinator;
+use crate::store::records::{JobState, MetricRecord};
 
 const JOB_STATES: [JobState; 6] = [
     JobState::Queued,
@@ -217,10 +217,10 @@ fn write_validation(e: &mut Exposition, jobs: &[JobSummary]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::records::EvalSplit;
     use crate::state::testing::coordinator;
-    use crate::workers::{EvalResult, HeartbeatAnswer, StepMetrics, WorkerInfo};
-    use common::spec::Branch;
+    use crate::state::workers::{EvalResult, HeartbeatAnswer, StepMetrics, WorkerInfo};
+    use crate::store::records::EvalSplit;
+    use mdd_common::spec::Branch;
     use prom_text_format_parser::{Scrape, Type};
     use std::collections::BTreeMap;
     use std::time::{Duration, Instant};

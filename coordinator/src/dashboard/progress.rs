@@ -2,8 +2,8 @@
 //! time for `/metrics`) and the training speed in steps per second (for ETAs and the workers table), measured
 //! on the wall clock between the reports of the current run.
 
-use crate::records::MetricRecord;
-use common::spec::Branch;
+use crate::store::records::MetricRecord;
+use mdd_common::spec::Branch;
 use std::collections::{HashMap, VecDeque};
 use std::sync::Mutex;
 

@@ -3,10 +3,10 @@
 //! thumbnails sent with metrics), so they cost no extra traffic.
 
 use super::images::{self, Picture};
-use crate::live::LiveView;
-use crate::rendezvous::Maps;
+use crate::state::live::LiveView;
+use crate::state::rendezvous::Maps;
 use bytes::Bytes;
-use common::spec::Branch;
+use mdd_common::spec::Branch;
 use serde::Serialize;
 
 /// The five pictures of a row, in display order.
@@ -161,8 +161,8 @@ impl RowSource {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::live::{LatestPair, Preview, Thumbnail};
-    use crate::rendezvous::MapDType;
+    use crate::state::live::{LatestPair, Preview, Thumbnail};
+    use crate::state::rendezvous::MapDType;
 
     fn maps(step: u64, batch: u32, depth: f32) -> Maps {
         let n = batch as usize * 4 * 6;
@@ -185,7 +185,7 @@ mod tests {
     }
 
     fn thumb(step: u64) -> Thumbnail {
-        let png = common::viz::encode_png(&image::RgbImage::new(3, 2)).unwrap();
+        let png = mdd_common::viz::encode_png(&image::RgbImage::new(3, 2)).unwrap();
         Thumbnail {
             step,
             png: png.into(),

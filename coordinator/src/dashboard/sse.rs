@@ -14,7 +14,7 @@ use super::api::samples_view;
 use super::api_error::ApiError;
 use super::views;
 use super::Dashboard;
-use crate::events::Event;
+use crate::state::events::Event;
 use axum::extract::{Path, State};
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
 use serde::Serialize;
@@ -127,7 +127,7 @@ async fn forward(
 
 #[cfg(test)]
 mod tests {
-    use crate::serve;
+    use crate::commands::serve;
     use crate::state::Config;
     use std::time::Duration;
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -159,7 +159,7 @@ mod tests {
             heartbeat_timeout: Duration::from_secs(5),
         };
         let any = "127.0.0.1:0".parse().unwrap();
-        let running = serve::start(config, any, any, crate::auth::RequireToken::new(None))
+        let running = serve::start(config, any, any, crate::grpc::auth::RequireToken::new(None))
             .await
             .unwrap();
         let id = running.core.submit("[schedule]\nsteps = 3\n").unwrap();
@@ -197,7 +197,7 @@ mod tests {
             heartbeat_timeout: Duration::from_secs(5),
         };
         let any = "127.0.0.1:0".parse().unwrap();
-        let running = serve::start(config, any, any, crate::auth::RequireToken::new(None))
+        let running = serve::start(config, any, any, crate::grpc::auth::RequireToken::new(None))
             .await
             .unwrap();
         let mut s = TcpStream::connect(running.http_addr).await.unwrap();

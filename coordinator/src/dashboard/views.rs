@@ -3,9 +3,11 @@
 
 use super::progress::ProgressTracker;
 use crate::error::CoordError;
-use crate::records::{CheckpointRecord, EvalRecord, EvalSplit, JobRecord, JobState, RunRecord};
 use crate::state::Coordinator;
-use common::spec::Branch;
+use crate::store::records::{
+    CheckpointRecord, EvalRecord, EvalSplit, JobRecord, JobState, RunRecord,
+};
+use mdd_common::spec::Branch;
 use serde::Serialize;
 use std::collections::HashMap;
 

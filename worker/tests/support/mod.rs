@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use candle_core::Device;
-use common::spec::{Branch, JobSpec};
-use common::train::BranchTrainer;
+use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::train::BranchTrainer;
 
 /// A tiny sup-only job: 64×64 input, encoder width 0.125.
 pub const TINY_SPEC: &str = r#"

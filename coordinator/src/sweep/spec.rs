@@ -1,0 +1,629 @@
+//! Sweeps: one submission that queues several jobs differing only in named fields (an ablation), and the
+//! summary of their results as mean ± spread over seeds.
+//!
+//! A sweep file is TOML:
+//!
+//! ```toml
+//! [sweep]
+//! name = "ablation"
+//! seeds = [0, 1]            # every row runs once per seed (the job's `seed`)
+//!
+//! [base]                    # a whole job spec, as in a job file
+//! kind = "mutual"
+//! [base.schedule]
+//! steps = 400
+//!
+//! [[row]]
+//! name = "D"
+//! set = { "loss.unprojected_filtering" = false, "sup.augment.instance_noise" = false }
+//! ```
+//!
+//! A row's `set` names the fields it changes by their dotted path in the job spec (nested tables are merged
+//! too). Every expanded job is parsed and validated as a job spec before any is stored, so a bad row refuses
+//! the whole sweep, naming the row and the field.
+
+use mdd_common::spec::{name_the_field, JobSpec, SpecError, MAX_SPEC_BYTES};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Largest sweep text accepted, in bytes.
+pub const MAX_SWEEP_BYTES: usize = 256 * 1024;
+/// Most rows, seeds and jobs of one sweep.
+pub const MAX_ROWS: usize = 64;
+pub const MAX_SEEDS: usize = 16;
+pub const MAX_JOBS: usize = 256;
+
+/// The `[sweep]` table.
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+struct SweepHeader {
+    name: String,
+    #[serde(default = "default_seeds")]
+    seeds: Vec<u64>,
+    #[serde(default)]
+    description: String,
+}
+
+fn default_seeds() -> Vec<u64> {
+    vec![0]
+}
+
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+struct RowSpec {
+    name: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default)]
+    set: toml::Table,
+}
+
+#[derive(Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    sweep: SweepHeader,
+    #[serde(default)]
+    base: toml::Table,
+    #[serde(default)]
+    row: Vec<RowSpec>,
+}
+
+/// Which sweep, row and seed a job belongs to.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SweepMember {
+    pub sweep: String,
+    pub row: String,
+    pub seed: u64,
+}
+
+/// One job of an expanded sweep.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepJob {
+    pub member: SweepMember,
+    /// The job spec as TOML, ready for submission (every default filled in).
+    pub spec_toml: String,
+    pub spec: JobSpec,
+}
+
+/// A parsed and expanded sweep.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sweep {
+    pub name: String,
+    pub description: String,
+    pub seeds: Vec<u64>,
+    /// Row names in file order, with their descriptions.
+    pub rows: Vec<(String, String)>,
+    /// Rows × seeds, row-major (row 0 seed 0, row 0 seed 1, …).
+    pub jobs: Vec<SweepJob>,
+}
+
+/// Whether TOML text is a sweep file (has a top-level `[sweep]` table) rather than a job file.
+pub fn is_sweep(text: &str) -> bool {
+    text.parse::<toml::Table>()
+        .map(|t| t.contains_key("sweep"))
+        .unwrap_or(false)
+}
+
+fn valid_ident(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 48
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_+".contains(c))
+}
+
+/// Set `path` (dotted) in `table` to `value`, merging tables.
+fn set_path(table: &mut toml::Table, path: &str, value: toml::Value) -> Result<(), String> {
+    let mut parts = path.split('.').peekable();
+    let mut cur = table;
+    while let Some(part) = parts.next() {
+        if part.is_empty() {
+            return Err(format!("'{path}' has an empty component"));
+        }
+        if parts.peek().is_none() {
+            match (cur.get_mut(part), value) {
+                (Some(toml::Value::Table(existing)), toml::Value::Table(new)) => {
+                    for (k, v) in new {
+                        set_path(existing, &k, v)?;
+                    }
+                }
+                (_, value) => {
+                    cur.insert(part.to_string(), value);
+                }
+            }
+            return Ok(());
+        }
+        let next = cur
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match next {
+            toml::Value::Table(t) => t,
+            _ => return Err(format!("'{path}': '{part}' is a value, not a table")),
+        };
+    }
+    Ok(())
+}
+
+impl Sweep {
+    /// Parse a sweep file, expand its rows × seeds into job specs and validate each (`data_roots` as in
+    /// [`JobSpec::validate`]). Any error names the row and the field.
+    pub fn from_toml(text: &str, data_roots: &[std::path::PathBuf]) -> Result<Sweep, SpecError> {
+        if text.len() > MAX_SWEEP_BYTES {
+            return Err(SpecError::new(
+                "<sweep>",
+                format!(
+                    "is {} bytes; at most {MAX_SWEEP_BYTES} are accepted",
+                    text.len()
+                ),
+            ));
+        }
+        let file: SweepFile =
+            toml::from_str(text).map_err(|e| SpecError::new("<sweep>", e.message().to_string()))?;
+        let h = &file.sweep;
+        if !valid_ident(&h.name) {
+            return Err(SpecError::new(
+                "sweep.name",
+                format!("'{}': must be 1 to 48 letters, digits, - _ or +", h.name),
+            ));
+        }
+        if h.seeds.is_empty() || h.seeds.len() > MAX_SEEDS {
+            return Err(SpecError::new(
+                "sweep.seeds",
+                format!("must list 1 to {MAX_SEEDS} seeds"),
+            ));
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(s) = h.seeds.iter().find(|s| !seen.insert(**s)) {
+            return Err(SpecError::new(
+                "sweep.seeds",
+                format!("seed {s} is listed twice"),
+            ));
+        }
+        if file.row.is_empty() || file.row.len() > MAX_ROWS {
+            return Err(SpecError::new(
+                "row",
+                format!("a sweep needs 1 to {MAX_ROWS} [[row]] tables"),
+            ));
+        }
+        if file.row.len() * h.seeds.len() > MAX_JOBS {
+            return Err(SpecError::new(
+                "row",
+                format!(
+                    "{} rows × {} seeds is more than {MAX_JOBS} jobs",
+                    file.row.len(),
+                    h.seeds.len()
+                ),
+            ));
+        }
+        if file.base.contains_key("seed") || file.base.contains_key("name") {
+            return Err(SpecError::new(
+                "base",
+                "must not set `name` or `seed`: the sweep names its jobs and sets their seeds from sweep.seeds",
+            ));
+        }
+        let mut names = std::collections::BTreeSet::new();
+        let mut jobs = Vec::with_capacity(file.row.len() * h.seeds.len());
+        for (i, row) in file.row.iter().enumerate() {
+            let at = |field: &str| format!("row[{i}] ({}).{field}", row.name);
+            if !valid_ident(&row.name) {
+                return Err(SpecError::new(
+                    format!("row[{i}].name"),
+                    format!("'{}': must be 1 to 48 letters, digits, - _ or +", row.name),
+                ));
+            }
+            if !names.insert(row.name.clone()) {
+                return Err(SpecError::new(
+                    format!("row[{i}].name"),
+                    format!("'{}' names two rows", row.name),
+                ));
+            }
+            let mut table = file.base.clone();
+            for (path, value) in &row.set {
+                if path == "seed" || path == "name" {
+                    return Err(SpecError::new(
+                        at(&format!("set.{path}")),
+                        "the sweep sets names and seeds itself",
+                    ));
+                }
+                set_path(&mut table, path, value.clone())
+                    .map_err(|m| SpecError::new(at(&format!("set.{path}")), m))?;
+            }
+            for &seed in &h.seeds {
+                let mut t = table.clone();
+                t.insert(
+                    "name".into(),
+                    toml::Value::String(format!("{}.{}.s{seed}", h.name, row.name)),
+                );
+                let seed_value = i64::try_from(seed).map_err(|_| {
+                    SpecError::new("sweep.seeds", format!("{seed} is larger than 2^63"))
+                })?;
+                t.insert("seed".into(), toml::Value::Integer(seed_value));
+                let text = toml::to_string(&t).map_err(|e| {
+                    SpecError::new(at("set"), format!("cannot be written back as TOML: {e}"))
+                })?;
+                if text.len() > MAX_SPEC_BYTES {
+                    return Err(SpecError::new(
+                        at("set"),
+                        "the expanded job spec is too large",
+                    ));
+                }
+                let spec = JobSpec::from_toml(&text).map_err(|e| {
+                    let e = name_the_field(&text, e);
+                    SpecError::new(at(&e.field), e.message)
+                })?;
+                spec.validate(data_roots)
+                    .map_err(|e| SpecError::new(at(&e.field), e.message))?;
+                jobs.push(SweepJob {
+                    member: SweepMember {
+                        sweep: h.name.clone(),
+                        row: row.name.clone(),
+                        seed,
+                    },
+                    spec_toml: spec.to_toml(),
+                    spec,
+                });
+            }
+        }
+        Ok(Sweep {
+            name: h.name.clone(),
+            description: h.description.clone(),
+            seeds: h.seeds.clone(),
+            rows: file
+                .row
+                .iter()
+                .map(|r| (r.name.clone(), r.description.clone()))
+                .collect(),
+            jobs,
+        })
+    }
+}
+
+/// The evaluation of one branch of one sweep job, as input to [`summarise`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct MemberResult {
+    pub row: String,
+    pub seed: u64,
+    pub branch: String,
+    pub metrics: BTreeMap<String, f64>,
+}
+
+/// Mean and spread of one metric over seeds.
+#[derive(Serialize, Clone, Copy, Debug, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    /// Sample standard deviation over seeds (n − 1); 0 with one seed.
+    pub sd: f64,
+    pub min: f64,
+    pub max: f64,
+    pub n: usize,
+}
+
+impl Stat {
+    pub fn of(values: &[f64]) -> Option<Stat> {
+        let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        let n = v.len();
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let sd = if n > 1 {
+            (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        Some(Stat {
+            mean,
+            sd,
+            min: v.iter().copied().fold(f64::INFINITY, f64::min),
+            max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            n,
+        })
+    }
+}
+
+/// One line of a sweep summary: a row's branch over its seeds.
+#[derive(Serialize, Clone, Debug, PartialEq)]
+pub struct SummaryLine {
+    pub row: String,
+    pub branch: String,
+    pub seeds: Vec<u64>,
+    pub stats: BTreeMap<String, Stat>,
+    /// Columns whose best mean this line holds.
+    pub best: Vec<String>,
+}
+
+/// The metric columns of a summary, in order, and whether lower is better.
+pub const SUMMARY_COLUMNS: [(&str, bool); 8] = [
+    ("abs_rel", true),
+    ("sq_rel", true),
+    ("rmse", true),
+    ("rmse_log", true),
+    ("a1", false),
+    ("a2", false),
+    ("a3", false),
+    ("ause", true),
+];
+
+/// Group results by (row, branch) in the order of `rows` (sup before unsup), with mean ± sd per metric and
+/// the best mean of each column marked.
+pub fn summarise(rows: &[String], results: &[MemberResult]) -> Vec<SummaryLine> {
+    let mut lines: Vec<SummaryLine> = Vec::new();
+    for row in rows {
+        for branch in ["sup", "unsup"] {
+            let mine: Vec<&MemberResult> = results
+                .iter()
+                .filter(|r| &r.row == row && r.branch == branch)
+                .collect();
+            if mine.is_empty() {
+                continue;
+            }
+            let mut seeds: Vec<u64> = mine.iter().map(|r| r.seed).collect();
+            seeds.sort_unstable();
+            let keys: std::collections::BTreeSet<&String> =
+                mine.iter().flat_map(|r| r.metrics.keys()).collect();
+            let stats = keys
+                .into_iter()
+                .filter_map(|k| {
+                    let v: Vec<f64> = mine
+                        .iter()
+                        .filter_map(|r| r.metrics.get(k).copied())
+                        .collect();
+                    Stat::of(&v).map(|s| (k.clone(), s))
+                })
+                .collect();
+            lines.push(SummaryLine {
+                row: row.clone(),
+                branch: branch.to_string(),
+                seeds,
+                stats,
+                best: vec![],
+            });
+        }
+    }
+    for (col, lower) in SUMMARY_COLUMNS {
+        let best = lines
+            .iter()
+            .filter_map(|l| l.stats.get(col).map(|s| s.mean))
+            .reduce(|a, b| if (a < b) == lower { a } else { b });
+        if let Some(best) = best {
+            for l in &mut lines {
+                if l.stats.get(col).map(|s| s.mean) == Some(best) {
+                    l.best.push(col.to_string());
+                }
+            }
+        }
+    }
+    lines
+}
+
+/// A summary as a Markdown table: `mean ± sd` per cell, the best mean of each column in bold.
+pub fn summary_markdown(lines: &[SummaryLine]) -> String {
+    let mut out = String::from("| row | branch | seeds |");
+    for (c, lower) in SUMMARY_COLUMNS {
+        out.push_str(&format!(" {c} {} |", if lower { "↓" } else { "↑" }));
+    }
+    out.push_str("\n|---|---|---|");
+    for _ in SUMMARY_COLUMNS {
+        out.push_str("---|");
+    }
+    out.push('\n');
+    for l in lines {
+        out.push_str(&format!("| {} | {} | {} |", l.row, l.branch, l.seeds.len()));
+        for (c, _) in SUMMARY_COLUMNS {
+            let cell = match l.stats.get(c) {
+                Some(s) => {
+                    let digits = if matches!(c, "sq_rel" | "rmse") { 3 } else { 4 };
+                    let text = format!("{:.*} ± {:.*}", digits, s.mean, digits, s.sd);
+                    if l.best.iter().any(|b| b == c) {
+                        format!("**{text}**")
+                    } else {
+                        text
+                    }
+                }
+                None => "—".into(),
+            };
+            out.push_str(&format!(" {cell} |"));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SWEEP: &str = r#"
+[sweep]
+name = "abl"
+seeds = [3, 4]
+
+[base]
+kind = "mutual"
+[base.dataset]
+width = 128
+height = 64
+[base.schedule]
+steps = 10
+
+[[row]]
+name = "unsup_only"
+set = { kind = "unsup_only" }
+
+[[row]]
+name = "D"
+set = { "loss.unprojected_filtering" = false, "sup.augment.instance_noise" = false }
+
+[[row]]
+name = "UT"
+[row.set.loss]
+distill_variant = "ut"
+"#;
+
+    #[test]
+    fn expands_rows_times_seeds_with_only_the_named_fields_changed() {
+        let s = Sweep::from_toml(SWEEP, &[]).unwrap();
+        assert_eq!(s.jobs.len(), 6);
+        assert_eq!(s.jobs[0].member.row, "unsup_only");
+        assert_eq!(s.jobs[0].member.seed, 3);
+        assert_eq!(s.jobs[1].member.seed, 4);
+        assert_eq!(s.jobs[0].spec.name, "abl.unsup_only.s3");
+        assert_eq!(s.jobs[1].spec.seed, 4);
+        assert_eq!(s.jobs[0].spec.kind, mdd_common::spec::JobKind::UnsupOnly);
+        let d = &s.jobs[2].spec;
+        assert!(!d.loss.unprojected_filtering);
+        assert!(!d.sup.augment.instance_noise);
+        // Everything else is the base's, including the sup branch's other augmentation values.
+        assert_eq!(d.schedule.steps, 10);
+        assert_eq!(d.dataset.width, 128);
+        assert_eq!(d.sup.augment.flip, JobSpec::default().sup.augment.flip);
+        let ut = &s.jobs[4].spec;
+        assert_eq!(
+            ut.loss.distill_variant,
+            mdd_common::spec::DistillVariant::Ut
+        );
+        assert!(ut.loss.unprojected_filtering);
+        // Two jobs of the same row differ only in name and seed.
+        let mut a = s.jobs[4].spec.clone();
+        let b = s.jobs[5].spec.clone();
+        a.seed = b.seed;
+        a.name = b.name.clone();
+        assert_eq!(a, b);
+        assert!(is_sweep(SWEEP));
+        assert!(!is_sweep("name = \"x\"\n"));
+    }
+
+    #[test]
+    fn refuses_bad_rows_naming_row_and_field() {
+        let bad = SWEEP.replace("\"ut\"", "\"utx\"");
+        let e = Sweep::from_toml(&bad, &[]).unwrap_err();
+        assert!(e.field.starts_with("row[2] (UT)"), "{e}");
+        let bad = SWEEP.replace("kind = \"unsup_only\"", "kindd = \"unsup_only\"");
+        let e = Sweep::from_toml(&bad, &[]).unwrap_err();
+        assert_eq!(e.field, "row[0] (unsup_only).kindd", "{e}");
+        let bad = SWEEP.replace("steps = 10", "steps = 0");
+        let e = Sweep::from_toml(&bad, &[]).unwrap_err();
+        assert!(e.field.ends_with("schedule.steps"), "{e}");
+        let bad = SWEEP.replace("name = \"D\"", "name = \"UT\"");
+        assert!(Sweep::from_toml(&bad, &[])
+            .unwrap_err()
+            .message
+            .contains("two rows"));
+        let bad = SWEEP.replace("seeds = [3, 4]", "seeds = [3, 3]");
+        assert_eq!(
+            Sweep::from_toml(&bad, &[]).unwrap_err().field,
+            "sweep.seeds"
+        );
+        let bad = SWEEP.replace("name = \"abl\"", "name = \"a/b\"");
+        assert_eq!(Sweep::from_toml(&bad, &[]).unwrap_err().field, "sweep.name");
+        let bad = SWEEP.replace("[base]\n", "[base]\nseed = 1\n");
+        assert_eq!(Sweep::from_toml(&bad, &[]).unwrap_err().field, "base");
+        let bad = SWEEP.replace("\"loss.unprojected_filtering\"", "\"kind.x\"");
+        assert!(Sweep::from_toml(&bad, &[])
+            .unwrap_err()
+            .message
+            .contains("not a table"));
+        assert!(Sweep::from_toml("[sweep]\nname = \"x\"\n", &[]).is_err());
+        assert!(Sweep::from_toml("[sweep]\nname = \"x\"\nbogus = 1\n", &[]).is_err());
+    }
+
+    #[test]
+    fn the_benchmark_sweeps_expand() {
+        use mdd_common::spec::{DistillVariant, JobKind};
+        let s = Sweep::from_toml(include_str!("../../../benchmarks/ablation.toml"), &[]).unwrap();
+        let rows: Vec<&str> = s.rows.iter().map(|(r, _)| r.as_str()).collect();
+        assert_eq!(
+            rows,
+            [
+                "unsup_only",
+                "sup_only",
+                "combined",
+                "D",
+                "D+M",
+                "N",
+                "D+M+N",
+                "UT",
+                "UWT"
+            ]
+        );
+        assert!(s.seeds.len() >= 2);
+        let of = |row: &str| &s.jobs.iter().find(|j| j.member.row == row).unwrap().spec;
+        let (d, dm, n, full) = (of("D"), of("D+M"), of("N"), of("D+M+N"));
+        assert_eq!(of("unsup_only").kind, JobKind::UnsupOnly);
+        assert_eq!(of("sup_only").kind, JobKind::SupOnly);
+        assert_eq!(of("combined").kind, JobKind::Combined);
+        let dmn = |j: &JobSpec| {
+            (
+                j.loss.distill,
+                j.loss.unprojected_filtering,
+                j.sup.augment.instance_noise,
+            )
+        };
+        assert_eq!(dmn(d), (true, false, false));
+        assert_eq!(dmn(dm), (true, true, false));
+        assert_eq!(dmn(n), (false, false, true));
+        assert_eq!(dmn(full), (true, true, true));
+        assert_eq!(full.loss.distill_variant, DistillVariant::Uw);
+        assert_eq!(of("UT").loss.distill_variant, DistillVariant::Ut);
+        assert_eq!(of("UWT").loss.distill_variant, DistillVariant::Uwt);
+        // Held-out test drives: two of them, after the validation drive.
+        assert_eq!(full.dataset.test_drives, 2);
+        let m = Sweep::from_toml(include_str!("../../../benchmarks/filter_m.toml"), &[]).unwrap();
+        // The M sweep shares the ablation's data and schedule.
+        let m0 = &m.jobs[0].spec;
+        assert_eq!(m0.dataset, full.dataset);
+        assert_eq!(m0.schedule, full.schedule);
+        assert_eq!(m0.model, full.model);
+    }
+
+    fn result(row: &str, seed: u64, branch: &str, abs_rel: f64, a1: f64) -> MemberResult {
+        MemberResult {
+            row: row.into(),
+            seed,
+            branch: branch.into(),
+            metrics: [("abs_rel".to_string(), abs_rel), ("a1".to_string(), a1)]
+                .into_iter()
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn summary_by_hand() {
+        let rows = vec!["base".to_string(), "D".to_string()];
+        let results = vec![
+            result("D", 0, "unsup", 0.10, 0.90),
+            result("base", 0, "unsup", 0.20, 0.80),
+            result("base", 1, "unsup", 0.30, 0.70),
+            result("D", 1, "unsup", 0.16, 0.86),
+            result("D", 0, "sup", 0.12, 0.95),
+        ];
+        let lines = summarise(&rows, &results);
+        assert_eq!(lines.len(), 3);
+        assert_eq!(
+            (lines[0].row.as_str(), lines[0].branch.as_str()),
+            ("base", "unsup")
+        );
+        assert_eq!(
+            (lines[1].row.as_str(), lines[1].branch.as_str()),
+            ("D", "sup")
+        );
+        let base = lines[0].stats["abs_rel"];
+        // mean (0.2 + 0.3)/2 = 0.25; sd = sqrt(((0.05)² + (0.05)²)/1) = 0.0707…
+        assert!((base.mean - 0.25).abs() < 1e-12);
+        assert!((base.sd - 0.05 * 2f64.sqrt()).abs() < 1e-12);
+        assert_eq!((base.min, base.max, base.n), (0.2, 0.3, 2));
+        let d_sup = lines[1].stats["abs_rel"];
+        assert_eq!((d_sup.mean, d_sup.sd, d_sup.n), (0.12, 0.0, 1));
+        // Best abs_rel mean: D sup 0.12 (D unsup 0.13, base 0.25); best a1: D sup 0.95.
+        assert!((lines[2].stats["abs_rel"].mean - 0.13).abs() < 1e-12);
+        assert!(lines[1].best.contains(&"abs_rel".to_string()));
+        assert!(!lines[2].best.contains(&"abs_rel".to_string()));
+        assert!(lines[1].best.contains(&"a1".to_string()));
+        assert!(!lines[0].best.contains(&"abs_rel".to_string()));
+        let md = summary_markdown(&lines);
+        assert!(
+            md.contains("| base | unsup | 2 | 0.2500 ± 0.0707 | — | — | — | 0.7500 ± 0.0707 |"),
+            "{md}"
+        );
+        assert!(md.contains("**0.1200 ± 0.0000**"), "{md}");
+    }
+}
