@@ -37,28 +37,6 @@ use super::image::{Image, Mask};
 use super::sample::{FrameId, Sample};
 use super::seed::{rng_for, tags};
 
-fn d_true() -> bool {
-    true
-}
-fn d_false() -> bool {
-    false
-}
-fn d_half() -> f32 {
-    0.5
-}
-fn d_one() -> f32 {
-    1.0
-}
-fn d_02() -> f32 {
-    0.2
-}
-fn d_01() -> f32 {
-    0.1
-}
-fn d_noise_std() -> f32 {
-    0.02
-}
-
 /// Writes an `f32` field as the shortest decimal that reads back to the same `f32` (`0.2`, not the
 /// `0.20000000298023224` of its exact `f64` value), so specs and `coordinator defaults` read as typed.
 fn shortest_f32<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> {
@@ -70,35 +48,40 @@ fn shortest_f32<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> 
 /// brightness/contrast/saturation 0.2, hue 0.1); the instance-aware noise is off by default,
 /// with p = 1 and a pixel-noise σ of 0.02 (our choice: the paper gives no value).
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AugmentSpec {
-    #[serde(default = "d_true")]
+    /// Horizontal flip of the whole sample.
     pub flip: bool,
-    #[serde(default = "d_true")]
+    /// One colour jitter draw for every frame of the sample.
     pub color_jitter: bool,
-    #[serde(default = "d_false")]
+    /// The paper's instance-aware photometric noise on the current frame.
     pub instance_noise: bool,
-    #[serde(default = "d_half", serialize_with = "shortest_f32")]
+    /// Probability of a flip.
+    #[serde(serialize_with = "shortest_f32")]
     pub p_flip: f32,
-    #[serde(default = "d_half", serialize_with = "shortest_f32")]
+    /// Probability of the colour jitter.
+    #[serde(serialize_with = "shortest_f32")]
     pub p_jitter: f32,
-    #[serde(default = "d_02", serialize_with = "shortest_f32")]
+    /// Jitter ranges: brightness, contrast and saturation factors in `1 ± x`, hue shift in `± hue`.
+    #[serde(serialize_with = "shortest_f32")]
     pub brightness: f32,
-    #[serde(default = "d_02", serialize_with = "shortest_f32")]
+    #[serde(serialize_with = "shortest_f32")]
     pub contrast: f32,
-    #[serde(default = "d_02", serialize_with = "shortest_f32")]
+    #[serde(serialize_with = "shortest_f32")]
     pub saturation: f32,
-    #[serde(default = "d_01", serialize_with = "shortest_f32")]
+    #[serde(serialize_with = "shortest_f32")]
     pub hue: f32,
-    #[serde(default = "d_noise_std", serialize_with = "shortest_f32")]
+    /// σ of the noise's per-pixel Gaussian.
+    #[serde(serialize_with = "shortest_f32")]
     pub noise_std: f32,
-    #[serde(default = "d_one", serialize_with = "shortest_f32")]
+    /// Probability of the instance-aware noise.
+    #[serde(serialize_with = "shortest_f32")]
     pub p_noise: f32,
 }
 
 impl Default for AugmentSpec {
     fn default() -> Self {
-        Self {
+        AugmentSpec {
             flip: true,
             color_jitter: true,
             instance_noise: false,
@@ -108,7 +91,7 @@ impl Default for AugmentSpec {
             contrast: 0.2,
             saturation: 0.2,
             hue: 0.1,
-            noise_std: d_noise_std(),
+            noise_std: 0.02,
             p_noise: 1.0,
         }
     }
