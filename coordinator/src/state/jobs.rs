@@ -7,7 +7,7 @@ use crate::store::records::{
     PerBranch,
 };
 use crate::sweep::spec::{Sweep, SweepJob, SweepMember};
-use mdd_common::spec::{name_the_field, JobSpec};
+use mdd_common::spec::JobSpec;
 
 /// A job with what the registry and the checkpoint index add to its record.
 #[derive(Clone, Debug)]
@@ -24,7 +24,7 @@ impl Coordinator {
     /// Parse and validate a spec and store it as a queued job; returns the job id. An invalid spec is refused
     /// with the field at fault, and nothing is stored.
     pub fn submit(&self, spec_toml: &str) -> Result<String, CoordError> {
-        let spec = JobSpec::from_toml(spec_toml).map_err(|e| name_the_field(spec_toml, e))?;
+        let spec = JobSpec::from_toml(spec_toml)?;
         spec.validate(&self.config.data_roots)?;
         let id = self.queue_job(&spec, None)?;
         let mut reg = self.registry();

@@ -22,7 +22,7 @@
 //! too). Every expanded job is parsed and validated as a job spec before any is stored, so a bad row refuses
 //! the whole sweep, naming the row and the field.
 
-use mdd_common::spec::{name_the_field, JobSpec, SpecError, MAX_SPEC_BYTES};
+use mdd_common::spec::{JobSpec, SpecError, MAX_SPEC_BYTES};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -246,10 +246,9 @@ impl Sweep {
                         "the expanded job spec is too large",
                     ));
                 }
-                let spec = JobSpec::from_toml(&text).map_err(|e| {
-                    let e = name_the_field(&text, e);
-                    SpecError::new(at(&e.field), e.message)
-                })?;
+                // The merged spec is parsed like a job file: a bad key or value of the row is named by its path.
+                let spec = JobSpec::from_toml(&text)
+                    .map_err(|e| SpecError::new(at(&e.field), e.message))?;
                 spec.validate(data_roots)
                     .map_err(|e| SpecError::new(at(&e.field), e.message))?;
                 jobs.push(SweepJob {
@@ -497,6 +496,12 @@ distill_variant = "ut"
         let bad = SWEEP.replace("\"ut\"", "\"utx\"");
         let e = Sweep::from_toml(&bad, &[]).unwrap_err();
         assert!(e.field.starts_with("row[2] (UT)"), "{e}");
+        assert_eq!(e.field, "row[2] (UT).loss.distill_variant", "{e}");
+        assert!(e.message.contains("unknown variant `utx`"), "{e}");
+        let bad = SWEEP.replace("steps = 10", "steps = \"ten\"");
+        let e = Sweep::from_toml(&bad, &[]).unwrap_err();
+        assert_eq!(e.field, "row[0] (unsup_only).schedule.steps", "{e}");
+        assert!(e.message.contains("invalid type"), "{e}");
         let bad = SWEEP.replace("kind = \"unsup_only\"", "kindd = \"unsup_only\"");
         let e = Sweep::from_toml(&bad, &[]).unwrap_err();
         assert_eq!(e.field, "row[0] (unsup_only).kindd", "{e}");

@@ -1,0 +1,161 @@
+//! `[dataset]`: where a job's training data comes from (the synthetic generator or a KITTI raw tree), its
+//! resolution and its splits, with the checks that keep user-given paths inside the data roots.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+use super::paths::check_path;
+use super::SpecError;
+
+/// Where the training data comes from.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetSpec {
+    /// `synthetic` (generated in memory) or `kitti` (a KITTI raw tree on disk).
+    pub source: DataSource,
+    /// Training resolution.
+    pub width: usize,
+    pub height: usize,
+    /// Synthetic: drives in all. With three or more the last is the test drive and the one before it the
+    /// validation drive (with two: drive 1 is the test drive, drive 0 is split 85/15 into train/val).
+    pub drives: usize,
+    /// Synthetic, with three or more drives: how many of the last drives are held out for the test list
+    /// (the drive before them is the validation drive).
+    pub test_drives: usize,
+    /// Synthetic: frames per drive.
+    pub frames_per_drive: usize,
+    /// Synthetic: seed of the scenes (independent of the job seed, so the jobs of a sweep share data).
+    pub data_seed: u64,
+    /// KITTI: root of the raw tree.
+    pub root: Option<PathBuf>,
+    /// KITTI: split files in Monodepth2's format, relative to `root` or absolute.
+    pub train_split: Option<PathBuf>,
+    pub val_split: Option<PathBuf>,
+    pub test_split: Option<PathBuf>,
+    /// KITTI: the sup branch's sparse depth: `velodyne` (projected scans) or `annotated` (depth benchmark PNGs).
+    pub sparse: SparseKind,
+    /// Image file extension of the KITTI tree.
+    pub ext: String,
+    /// Validation images evaluated at each evaluation (0 = all).
+    pub val_limit: usize,
+}
+
+impl Default for DatasetSpec {
+    fn default() -> Self {
+        DatasetSpec {
+            source: DataSource::Synthetic,
+            // Monodepth2's 640x192.
+            width: 640,
+            height: 192,
+            drives: 4,
+            test_drives: 1,
+            frames_per_drive: 60,
+            data_seed: 2022,
+            root: None,
+            train_split: None,
+            val_split: None,
+            test_split: None,
+            sparse: SparseKind::Velodyne,
+            ext: "png".into(),
+            val_limit: 0,
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DataSource {
+    Synthetic,
+    Kitti,
+}
+
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum SparseKind {
+    Velodyne,
+    Annotated,
+}
+
+impl DatasetSpec {
+    /// Resolution, drive counts and, for KITTI, the tree and split files (confined to `data_roots` when any
+    /// are given, and present).
+    pub fn validate(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
+        if self.width < 64
+            || self.height < 64
+            || !self.width.is_multiple_of(32)
+            || !self.height.is_multiple_of(32)
+        {
+            return Err(SpecError::new(
+                "dataset.width",
+                format!(
+                    "{}x{}: width and height must be multiples of 32 and at least 64 (the encoder's deepest features are 1/32 of the image and need 2 pixels for reflection padding)",
+                    self.width, self.height
+                ),
+            ));
+        }
+        if self.width > 4096 || self.height > 4096 {
+            return Err(SpecError::new(
+                "dataset.width",
+                "width and height must be at most 4096",
+            ));
+        }
+        match self.source {
+            DataSource::Synthetic => self.validate_synthetic(),
+            DataSource::Kitti => self.validate_kitti(data_roots),
+        }
+    }
+
+    fn validate_synthetic(&self) -> Result<(), SpecError> {
+        if self.drives == 0 || self.drives > 1000 {
+            return Err(SpecError::new(
+                "dataset.drives",
+                "must be between 1 and 1000",
+            ));
+        }
+        if self.test_drives == 0 || (self.drives >= 3 && self.test_drives + 2 > self.drives) {
+            return Err(SpecError::new(
+                "dataset.test_drives",
+                format!(
+                    "{} with {} drives: must be at least 1 and leave one validation and one training drive (at most drives − 2)",
+                    self.test_drives, self.drives
+                ),
+            ));
+        }
+        if self.frames_per_drive < 5 || self.frames_per_drive > 100_000 {
+            return Err(SpecError::new(
+                "dataset.frames_per_drive",
+                "must be between 5 and 100000",
+            ));
+        }
+        Ok(())
+    }
+
+    fn validate_kitti(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
+        let root = self
+            .root
+            .as_ref()
+            .ok_or_else(|| SpecError::new("dataset.root", "is required for source = \"kitti\""))?;
+        check_path("dataset.root", root, data_roots, true)?;
+        let train = self.train_split.as_ref().ok_or_else(|| {
+            SpecError::new("dataset.train_split", "is required for source = \"kitti\"")
+        })?;
+        for (field, p) in [
+            ("dataset.train_split", Some(train)),
+            ("dataset.val_split", self.val_split.as_ref()),
+            ("dataset.test_split", self.test_split.as_ref()),
+        ] {
+            if let Some(p) = p {
+                let full = if p.is_absolute() {
+                    p.clone()
+                } else {
+                    root.join(p)
+                };
+                check_path(field, &full, data_roots, false)?;
+            }
+        }
+        if !matches!(self.ext.as_str(), "png" | "jpg") {
+            return Err(SpecError::new("dataset.ext", "must be \"png\" or \"jpg\""));
+        }
+        Ok(())
+    }
+}
