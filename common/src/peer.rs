@@ -1,8 +1,12 @@
 //! The peer of a branch: where its detached predictions go and the other branch's come from.
 //!
 //! The same training step runs in tests (with [`InProcessPeer`]) and in workers (with the gRPC peer of the
-//! worker crate). Predictions are always in the canonical orientation (flipped samples flipped back).
+//! worker crate). Predictions are always in the canonical orientation (flipped samples flipped back). The
+//! checks of an exchange (`check`) are shared with the wire's predictions of the API crate.
 
+mod check;
+
+pub use check::{check_maps, Header, LayoutError, MapValues, PairMismatch};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -34,62 +38,43 @@ pub enum PeerError {
 }
 
 impl Prediction {
-    /// Check the layout and the values; a peer's predictions must pass this before they are used.
-    pub fn validate(&self) -> Result<(), PeerError> {
-        let n = self.batch * self.height * self.width;
-        if self.sample_ids.len() != self.batch {
-            return Err(PeerError::Mismatch(format!(
-                "{} sample ids for a batch of {}",
-                self.sample_ids.len(),
-                self.batch
-            )));
+    /// What the prediction says about itself (step, samples, size).
+    pub fn header(&self) -> Header<'_> {
+        Header {
+            step: self.step,
+            sample_ids: &self.sample_ids,
+            batch: self.batch as u64,
+            height: self.height as u64,
+            width: self.width as u64,
         }
-        if self.depth.len() != n || self.log_sigma.len() != n {
-            return Err(PeerError::Mismatch(format!(
-                "depth has {} and log σ {} values, expected {}×{}×{} = {n}",
-                self.depth.len(),
-                self.log_sigma.len(),
-                self.batch,
-                self.height,
-                self.width
-            )));
-        }
-        if let Some(i) = self.depth.iter().position(|v| !v.is_finite() || *v <= 0.0) {
-            return Err(PeerError::Mismatch(format!(
-                "depth value {} at index {i} is not a positive finite number",
-                self.depth[i]
-            )));
-        }
-        if let Some(i) = self.log_sigma.iter().position(|v| !v.is_finite()) {
-            return Err(PeerError::Mismatch(format!(
-                "log σ value {} at index {i} is not finite",
-                self.log_sigma[i]
-            )));
-        }
-        Ok(())
     }
 
-    /// The peer's predictions must describe the same samples at the same step and size as ours.
+    /// Check the layout and the values ([`check_maps`], the check the wire's predictions pass too).
+    pub fn validate(&self) -> Result<(), PeerError> {
+        Ok(check_maps(
+            &self.header(),
+            self.depth.as_slice(),
+            self.log_sigma.as_slice(),
+        )?)
+    }
+
+    /// The peer's predictions must describe the same samples at the same step and size as ours, and be
+    /// well formed.
     pub fn check_matches(&self, ours: &Prediction) -> Result<(), PeerError> {
-        if self.step != ours.step {
-            return Err(PeerError::Mismatch(format!(
-                "peer is at step {}, we are at {}",
-                self.step, ours.step
-            )));
-        }
-        if self.sample_ids != ours.sample_ids {
-            return Err(PeerError::Mismatch(format!(
-                "sample ids differ: peer {:?}, ours {:?}",
-                self.sample_ids, ours.sample_ids
-            )));
-        }
-        if (self.batch, self.height, self.width) != (ours.batch, ours.height, ours.width) {
-            return Err(PeerError::Mismatch(format!(
-                "shape {}×{}×{} against ours {}×{}×{}",
-                self.batch, self.height, self.width, ours.batch, ours.height, ours.width
-            )));
-        }
+        self.header().check_pair(&ours.header(), ["peer", "ours"])?;
         self.validate()
+    }
+}
+
+impl From<LayoutError> for PeerError {
+    fn from(e: LayoutError) -> PeerError {
+        PeerError::Mismatch(e.to_string())
+    }
+}
+
+impl From<PairMismatch> for PeerError {
+    fn from(e: PairMismatch) -> PeerError {
+        PeerError::Mismatch(e.to_string())
     }
 }
 
@@ -182,7 +167,16 @@ mod tests {
         assert!(nan.check_matches(&ours).is_err());
         let mut short = pred(3, &["x 1 l"]);
         short.depth.pop();
-        assert!(short.check_matches(&ours).is_err());
+        let e = short.check_matches(&ours).unwrap_err().to_string();
+        assert!(
+            e.contains("depth has 20 bytes, expected 1x2x3 f32 = 24"),
+            "{e}"
+        );
+        let e = pred(4, &["x 1 l"])
+            .check_matches(&ours)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("steps differ: peer 4, ours 3"), "{e}");
     }
 
     #[test]
