@@ -19,6 +19,10 @@ use super::image_mean::{ImageMean, PerImageMetrics};
 pub const DEPTH_METRIC_NAMES: [&str; 7] =
     ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];
 
+/// For each of [`DEPTH_METRIC_NAMES`], whether a lower value is better: it is for the four errors, not for
+/// the three accuracies `a1`–`a3`.
+pub const DEPTH_METRIC_LOWER_IS_BETTER: [bool; 7] = [true, true, true, true, false, false, false];
+
 /// The seven depth metrics of one image, or their mean over images.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct DepthMetrics {
@@ -43,6 +47,11 @@ impl DepthMetrics {
             self.a2,
             self.a3,
         ]
+    }
+
+    /// Each value with its name, in Monodepth2's printed order.
+    pub fn named(&self) -> impl Iterator<Item = (&'static str, f64)> {
+        DEPTH_METRIC_NAMES.into_iter().zip(self.to_array())
     }
 
     /// Builds the metrics from values in Monodepth2's printed order.
@@ -233,6 +242,22 @@ mod tests {
         let json = serde_json::to_string(&m).unwrap();
         let back: DepthMetrics = serde_json::from_str(&json).unwrap();
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn the_names_are_the_fields_in_order_and_name_their_values() {
+        let m = DepthMetrics::from_array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]);
+        let json = serde_json::to_value(m).unwrap();
+        for (name, v) in m.named() {
+            assert_eq!(json[name].as_f64(), Some(v), "{name}");
+        }
+        assert_eq!(m.named().count(), json.as_object().unwrap().len());
+        let lower: Vec<&str> = DEPTH_METRIC_NAMES
+            .into_iter()
+            .zip(DEPTH_METRIC_LOWER_IS_BETTER)
+            .filter_map(|(n, lower)| lower.then_some(n))
+            .collect();
+        assert_eq!(lower, ["abs_rel", "sq_rel", "rmse", "rmse_log"]);
     }
 
     #[test]

@@ -17,7 +17,10 @@ pub mod quantile;
 pub mod resize;
 pub mod uncertainty;
 
-pub use depth::{compute_errors, DepthMetrics, DepthMetricsMean};
+pub use depth::{
+    compute_errors, DepthMetrics, DepthMetricsMean, DEPTH_METRIC_LOWER_IS_BETTER,
+    DEPTH_METRIC_NAMES,
+};
 pub use error::MetricsError;
 pub use image_mean::{ImageMean, PerImageMetrics};
 pub use map_view::MapView;
