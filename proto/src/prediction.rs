@@ -1,0 +1,110 @@
+//! A prediction as it travels, checked: the wire message whose layout and values passed the exchange's one
+//! check (`mdd_common::peer::check_maps`, run on the f16 bytes), so that the coordinator can forward and keep
+//! the bytes without decoding them, and a worker decodes them knowing they are whole.
+
+use crate::codec::{self, F16Map};
+use crate::pb;
+use bytes::Bytes;
+use mdd_common::peer::{check_maps, Header, LayoutError, Prediction};
+
+/// Why a wire prediction was refused.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PredictionError {
+    #[error("dtype {0} is not DTYPE_F16, the only one accepted")]
+    Dtype(i32),
+    #[error(transparent)]
+    Layout(#[from] LayoutError),
+}
+
+/// A [`pb::Prediction`] that passed [`CheckedPrediction::check`]; its fields can be read, not changed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckedPrediction(pb::Prediction);
+
+impl CheckedPrediction {
+    /// The one check of a prediction from the network: f16 maps, one sample id per sample, both maps
+    /// `batch × height × width × 2` bytes long (checked arithmetic), finite values and positive depth.
+    pub fn check(p: pb::Prediction) -> Result<CheckedPrediction, PredictionError> {
+        if p.dtype != pb::Dtype::F16 as i32 {
+            return Err(PredictionError::Dtype(p.dtype));
+        }
+        check_maps(&header(&p), &F16Map(&p.depth), &F16Map(&p.log_sigma))?;
+        Ok(CheckedPrediction(p))
+    }
+
+    /// Step, samples and size, for the pair check of an exchange ([`Header::check_pair`]).
+    pub fn header(&self) -> Header<'_> {
+        header(&self.0)
+    }
+
+    pub fn step(&self) -> u64 {
+        self.0.step
+    }
+
+    pub fn sample_ids(&self) -> &[String] {
+        &self.0.sample_ids
+    }
+
+    pub fn batch(&self) -> u32 {
+        self.0.batch
+    }
+
+    pub fn height(&self) -> u32 {
+        self.0.height
+    }
+
+    pub fn width(&self) -> u32 {
+        self.0.width
+    }
+
+    /// Depth in metres, f16 little-endian, `batch × height × width`.
+    pub fn depth(&self) -> &Bytes {
+        &self.0.depth
+    }
+
+    /// log σ, same layout.
+    pub fn log_sigma(&self) -> &Bytes {
+        &self.0.log_sigma
+    }
+
+    /// The maps as f32, for the trainer.
+    pub fn decode(&self) -> Prediction {
+        let p = &self.0;
+        Prediction {
+            step: p.step,
+            sample_ids: p.sample_ids.clone(),
+            batch: p.batch as usize,
+            height: p.height as usize,
+            width: p.width as usize,
+            depth: codec::decode_whole(&p.depth),
+            log_sigma: codec::decode_whole(&p.log_sigma),
+        }
+    }
+
+    /// Depth and log σ of the first sample as f32, row-major; `None` when the maps hold no value.
+    pub fn first_sample(&self) -> Option<(Vec<f32>, Vec<f32>)> {
+        let p = &self.0;
+        // The check made sure that batch × height × width × 2 bytes exist, so one sample's bytes fit.
+        let bytes = (p.height as usize)
+            .checked_mul(p.width as usize)?
+            .checked_mul(2)?;
+        if p.batch == 0 || bytes == 0 {
+            return None;
+        }
+        let first = |b: &Bytes| b.get(..bytes).map(codec::decode_whole);
+        Some((first(&p.depth)?, first(&p.log_sigma)?))
+    }
+
+    pub fn into_inner(self) -> pb::Prediction {
+        self.0
+    }
+}
+
+fn header(p: &pb::Prediction) -> Header<'_> {
+    Header {
+        step: p.step,
+        sample_ids: &p.sample_ids,
+        batch: p.batch.into(),
+        height: p.height.into(),
+        width: p.width.into(),
+    }
+}
