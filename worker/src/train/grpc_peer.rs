@@ -1,10 +1,10 @@
 //! [`Peer`] over the coordinator's exchange RPC: our f32 maps go out as f16 little-endian bytes, the other
-//! branch's come back and are decoded and checked. The trainer's thread blocks on the tokio runtime for the
-//! call (never call it from inside the runtime).
+//! branch's come back and are checked and decoded (the API crate's codec and check). The trainer's thread
+//! blocks on the tokio runtime for the call (never call it from inside the runtime).
 
 use crate::train::client::{ClientError, CoordinatorClient};
-use half::slice::HalfFloatSliceExt;
 use mdd_api::pb;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::peer::{Peer, PeerError, Prediction};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -12,65 +12,6 @@ use std::time::Duration;
 use tokio::runtime::Handle;
 use tokio::sync::watch;
 use tonic::Code;
-
-/// f32 values as IEEE half precision, little-endian.
-pub fn encode_f16(values: &[f32]) -> bytes::Bytes {
-    let mut halves = vec![half::f16::ZERO; values.len()];
-    halves.convert_from_f32_slice(values);
-    let mut out = Vec::with_capacity(values.len() * 2);
-    for h in halves {
-        out.extend_from_slice(&h.to_le_bytes());
-    }
-    out.into()
-}
-
-/// The inverse of [`encode_f16`]; `what` names the map in the error.
-pub fn decode_f16(bytes: &[u8], what: &str) -> Result<Vec<f32>, PeerError> {
-    if bytes.len() % 2 != 0 {
-        return Err(PeerError::Mismatch(format!(
-            "{what} has an odd number of bytes ({}) for f16 values",
-            bytes.len()
-        )));
-    }
-    let halves: Vec<half::f16> = bytes
-        .chunks_exact(2)
-        .map(|c| half::f16::from_le_bytes([c[0], c[1]]))
-        .collect();
-    let mut out = vec![0f32; halves.len()];
-    halves.convert_to_f32_slice(&mut out);
-    Ok(out)
-}
-
-pub fn to_wire(p: &Prediction) -> pb::Prediction {
-    pb::Prediction {
-        step: p.step,
-        sample_ids: p.sample_ids.clone(),
-        batch: p.batch as u32,
-        height: p.height as u32,
-        width: p.width as u32,
-        dtype: pb::Dtype::F16 as i32,
-        depth: encode_f16(&p.depth),
-        log_sigma: encode_f16(&p.log_sigma),
-    }
-}
-
-pub fn from_wire(p: pb::Prediction) -> Result<Prediction, PeerError> {
-    if p.dtype != pb::Dtype::F16 as i32 {
-        return Err(PeerError::Mismatch(format!(
-            "the peer's maps have dtype {}, only f16 is understood",
-            p.dtype
-        )));
-    }
-    Ok(Prediction {
-        step: p.step,
-        sample_ids: p.sample_ids,
-        batch: p.batch as usize,
-        height: p.height as usize,
-        width: p.width as usize,
-        depth: decode_f16(&p.depth, "depth")?,
-        log_sigma: decode_f16(&p.log_sigma, "log σ")?,
-    })
-}
 
 /// How a failed exchange call reads to the trainer.
 fn peer_error(e: ClientError, timeout: Duration) -> PeerError {
@@ -134,12 +75,14 @@ impl GrpcPeer {
 
 impl Peer for GrpcPeer {
     fn exchange(&mut self, ours: &Prediction) -> Result<Prediction, PeerError> {
-        ours.validate()?;
+        // Ours pass the check the coordinator makes before they leave (f16 as they travel).
+        let wire = CheckedPrediction::check(ours.into())
+            .map_err(|e| PeerError::Mismatch(format!("our own maps: {e}")))?;
         let req = pb::ExchangeRequest {
             job_id: self.tag.job_id.clone(),
             assignment_id: self.tag.assignment_id.clone(),
             branch: self.tag.branch as i32,
-            prediction: Some(to_wire(ours)),
+            prediction: Some(wire.into()),
         };
         let mut cancel = self.stop.cancel.clone();
         let call = self.client.exchange(req, self.timeout);
@@ -158,14 +101,15 @@ impl Peer for GrpcPeer {
                 peer_error(e, self.timeout)
             })?,
         };
-        let theirs = answer
-            .peer
-            .ok_or_else(|| {
-                PeerError::Refused("the coordinator answered without the peer's maps".into())
-            })
-            .and_then(from_wire)?;
-        theirs.check_matches(ours)?;
-        Ok(theirs)
+        let theirs = answer.peer.ok_or_else(|| {
+            PeerError::Refused("the coordinator answered without the peer's maps".into())
+        })?;
+        let theirs = CheckedPrediction::check(theirs)
+            .map_err(|e| PeerError::Mismatch(format!("the peer's maps: {e}")))?;
+        theirs
+            .header()
+            .check_pair(&ours.header(), ["peer", "ours"])?;
+        Ok(theirs.decode())
     }
 }
 
@@ -175,21 +119,6 @@ mod tests {
     use mdd_api::pb::worker_service_server::{WorkerService, WorkerServiceServer};
     use std::pin::Pin;
     use tonic::{Request, Response, Status, Streaming};
-
-    #[test]
-    fn f16_round_trip_keeps_three_significant_digits() {
-        let v = [0.1f32, 1.0, 12.345, 80.0, -2.5, 1e-3];
-        let back = decode_f16(&encode_f16(&v), "x").unwrap();
-        for (a, b) in v.iter().zip(&back) {
-            assert!((a - b).abs() <= a.abs() * 1e-3, "{a} -> {b}");
-        }
-        assert_eq!(
-            encode_f16(&[1.0]).as_ref(),
-            &[0x00, 0x3c],
-            "little-endian 1.0"
-        );
-        assert!(decode_f16(&[1, 2, 3], "depth").is_err());
-    }
 
     /// A coordinator stand-in whose exchange answers with our maps at twice the depth (and times out at
     /// step 99); every other call is refused.
@@ -216,23 +145,24 @@ mod tests {
             &self,
             req: Request<pb::ExchangeRequest>,
         ) -> Result<Response<pb::ExchangeResponse>, Status> {
-            let mut p = req
+            let mut p: Prediction = req
                 .into_inner()
                 .prediction
-                .ok_or_else(|| Status::invalid_argument("none"))?;
+                .ok_or_else(|| Status::invalid_argument("none"))?
+                .try_into()?;
             if p.step == 99 {
                 return Err(Status::deadline_exceeded("the unsup branch did not answer"));
             }
             if p.step == 98 {
                 return Err(Status::aborted("job job-1 is paused"));
             }
-            let depth: Vec<f32> = decode_f16(&p.depth, "d")
-                .unwrap()
-                .iter()
-                .map(|d| d * 2.0)
-                .collect();
-            p.depth = encode_f16(&depth);
-            Ok(Response::new(pb::ExchangeResponse { peer: Some(p) }))
+            if p.step == 97 {
+                p.step = 96;
+            }
+            p.depth.iter_mut().for_each(|d| *d *= 2.0);
+            Ok(Response::new(pb::ExchangeResponse {
+                peer: Some((&p).into()),
+            }))
         }
         async fn report_metrics(
             &self,
@@ -318,10 +248,12 @@ mod tests {
                 !stop.requested(),
                 "a timeout is the step's failure, not a stop"
             );
+            late.step = 97;
+            let behind = peer.exchange(&late);
             late.step = 98;
             assert!(matches!(peer.exchange(&late), Err(PeerError::Refused(_))));
             assert!(stop.requested(), "an aborted exchange stops the assignment");
-            (got, timed_out)
+            (got, timed_out, behind)
         })
         .join()
         .unwrap();
@@ -329,6 +261,8 @@ mod tests {
         assert_eq!(theirs.depth, vec![2.0, 4.0, 6.0, 8.0]);
         assert_eq!(theirs.log_sigma, vec![0.0, -1.0, 0.5, 0.25]);
         assert!(matches!(got.1, Err(PeerError::Timeout(_))), "{:?}", got.1);
+        let e = got.2.unwrap_err().to_string();
+        assert!(e.contains("steps differ: peer 96, ours 97"), "{e}");
     }
 
     fn tag() -> ExchangeTag {
@@ -370,6 +304,12 @@ mod tests {
             depth: vec![1.0, f32::NAN],
             log_sigma: vec![0.0, 0.0],
         };
-        assert!(matches!(peer.exchange(&bad), Err(PeerError::Mismatch(_))));
+        let e = peer.exchange(&bad).unwrap_err();
+        assert!(matches!(e, PeerError::Mismatch(_)), "{e}");
+        assert!(
+            e.to_string()
+                .contains("our own maps: depth value NaN at index 1"),
+            "{e}"
+        );
     }
 }

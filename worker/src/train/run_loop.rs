@@ -10,12 +10,13 @@ use crate::train::health::{self, Readiness};
 use anyhow::Context;
 use candle_core::Device;
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
+use mdd_api::conversions::eval_metrics;
 use mdd_api::pb;
 use mdd_common::data::{batch_indices, Dataset};
 use mdd_common::job::open_job_data;
 use mdd_common::peer::Peer;
 use mdd_common::spec::{Branch, JobKind, JobSpec};
-use mdd_common::train::{BranchTrainer, EvalReport};
+use mdd_common::train::BranchTrainer;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -51,13 +52,6 @@ pub struct TrainArgs {
     /// Serve /healthz and /readyz on this address (off unless given).
     #[arg(long)]
     pub health_addr: Option<SocketAddr>,
-}
-
-fn pb_branch(b: Branch) -> pb::Branch {
-    match b {
-        Branch::Sup => pb::Branch::Sup,
-        Branch::Unsup => pb::Branch::Unsup,
-    }
 }
 
 /// Run the worker until SIGINT/SIGTERM.
@@ -115,7 +109,7 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
     loop {
         let reg = client
             .register(pb::RegisterRequest {
-                branch: pb_branch(branch) as i32,
+                branch: pb::Branch::from(branch).into(),
                 device: crate::device::device_label(&device),
                 version: env!("CARGO_PKG_VERSION").into(),
                 hostname: hostname(),
@@ -176,10 +170,14 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
                     Some(Action::Idle(_)) | Some(Action::Proceed(_)) | None => {}
                 },
             }
-            tokio::select! {
-                _ = tokio::time::sleep(interval) => {}
-                _ = tokio::signal::ctrl_c() => return Ok(shutdown(current)),
-                _ = term.recv() => return Ok(shutdown(current)),
+            let stop = tokio::select! {
+                _ = tokio::time::sleep(interval) => false,
+                _ = tokio::signal::ctrl_c() => true,
+                _ = term.recv() => true,
+            };
+            if stop {
+                shutdown(current);
+                return Ok(());
             }
         }
     }
@@ -337,7 +335,7 @@ impl Assignment {
                 ExchangeTag {
                     job_id: self.job_id.clone(),
                     assignment_id: self.assignment_id.clone(),
-                    branch: pb_branch(self.branch),
+                    branch: self.branch.into(),
                 },
                 Duration::from_secs_f64(s.exchange_timeout_s),
                 self.stop.clone(),
@@ -366,7 +364,7 @@ impl Assignment {
             // On the trainer's metrics steps (the ones with a thumbnail), and the last.
             if step % s.metrics_every == 0 || last {
                 let point = pb::MetricPoint {
-                    branch: pb_branch(self.branch) as i32,
+                    branch: pb::Branch::from(self.branch).into(),
                     step: report.step,
                     losses: report
                         .losses
@@ -379,25 +377,20 @@ impl Assignment {
                     non_finite: report.non_finite,
                     at_unix_ms: 0,
                 };
-                self.call(
-                    self.client.report_metrics(pb::ReportMetricsRequest {
-                        job_id: self.job_id.clone(),
-                        assignment_id: self.assignment_id.clone(),
-                        point: Some(point),
-                        thumbnail_png: report.thumbnail_png.clone().unwrap_or_default().into(),
-                        preview: report
-                            .preview
-                            .as_ref()
-                            .map(crate::train::grpc_peer::to_wire),
-                    }),
-                )?;
+                self.call(self.client.report_metrics(pb::ReportMetricsRequest {
+                    job_id: self.job_id.clone(),
+                    assignment_id: self.assignment_id.clone(),
+                    point: Some(point),
+                    thumbnail_png: report.thumbnail_png.clone().unwrap_or_default().into(),
+                    preview: report.preview.as_ref().map(pb::Prediction::from),
+                }))?;
             }
             if done % s.checkpoint_every == 0 || last {
                 let bytes = trainer.save_checkpoint().context("saving a checkpoint")?;
                 self.call(self.client.upload_checkpoint(
                     &self.job_id,
                     &self.assignment_id,
-                    pb_branch(self.branch),
+                    self.branch.into(),
                     done,
                     bytes.into(),
                 ))?;
@@ -428,10 +421,10 @@ impl Assignment {
             job_id: self.job_id.clone(),
             assignment_id: self.assignment_id.clone(),
             point: Some(pb::EvalPoint {
-                branch: pb_branch(self.branch) as i32,
+                branch: pb::Branch::from(self.branch).into(),
                 step,
                 split: split.to_string(),
-                metrics: eval_metrics(&report),
+                metrics: eval_metrics(&report.metrics, report.ause, report.aurg),
                 images: report.images as u32,
                 at_unix_ms: 0,
             }),
@@ -450,30 +443,6 @@ fn describe(e: &anyhow::Error) -> String {
             }
             out.push_str(&msg);
         }
-    }
-    out
-}
-
-/// An evaluation as named scalars: the seven depth metrics, and AUSE / AURG when the branch has them.
-fn eval_metrics(r: &EvalReport) -> HashMap<String, f64> {
-    let m = &r.metrics;
-    let mut out: HashMap<String, f64> = [
-        ("abs_rel", m.abs_rel),
-        ("sq_rel", m.sq_rel),
-        ("rmse", m.rmse),
-        ("rmse_log", m.rmse_log),
-        ("a1", m.a1),
-        ("a2", m.a2),
-        ("a3", m.a3),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    if let Some(v) = r.ause {
-        out.insert("ause".into(), v);
-    }
-    if let Some(v) = r.aurg {
-        out.insert("aurg".into(), v);
     }
     out
 }
