@@ -7,6 +7,7 @@ use crate::grpc::auth::RequireToken;
 use crate::state::Config;
 use anyhow::{bail, Context};
 use mdd_api::auth::{with_token, AuthChannel, Token};
+use mdd_api::codec::{decode_f16, encode_f16};
 use mdd_api::pb;
 use mdd_api::pb::worker_service_client::WorkerServiceClient;
 use std::time::{Duration, Instant};
@@ -79,17 +80,27 @@ async fn assignment(
     bail!("the benchmark job was never assigned")
 }
 
-/// Synthetic maps: positive depths and small log σ, as f16 little-endian bytes.
-fn prediction(step: u64, a: &BenchArgs, seed: u16) -> pb::Prediction {
-    let n = (a.batch * a.height * a.width) as usize;
-    let depth: Vec<u8> = (0..n)
-        .flat_map(|i| {
-            half::f16::from_f32(1.0 + ((i as u16 ^ seed) % 800) as f32 * 0.1).to_le_bytes()
+/// Values of one map of `a`'s shape, refused when they would not fit in memory.
+fn map_len(a: &BenchArgs) -> anyhow::Result<usize> {
+    u64::from(a.batch)
+        .checked_mul(u64::from(a.height))
+        .and_then(|n| n.checked_mul(u64::from(a.width)))
+        .and_then(|n| usize::try_from(n).ok())
+        .filter(|n| n.checked_mul(4).is_some())
+        .with_context(|| {
+            format!(
+                "--batch {} --height {} --width {}: maps of that size do not fit in memory",
+                a.batch, a.height, a.width
+            )
         })
+}
+
+/// Synthetic maps of `n` values: positive depths and small log σ, as a worker encodes them.
+fn prediction(step: u64, a: &BenchArgs, n: usize, seed: u16) -> pb::Prediction {
+    let depth: Vec<f32> = (0..n)
+        .map(|i| 1.0 + ((i as u16 ^ seed) % 800) as f32 * 0.1)
         .collect();
-    let log_sigma: Vec<u8> = (0..n)
-        .flat_map(|i| half::f16::from_f32(((i % 97) as f32 - 48.0) * 0.02).to_le_bytes())
-        .collect();
+    let log_sigma: Vec<f32> = (0..n).map(|i| ((i % 97) as f32 - 48.0) * 0.02).collect();
     pb::Prediction {
         step,
         sample_ids: (0..a.batch)
@@ -99,8 +110,8 @@ fn prediction(step: u64, a: &BenchArgs, seed: u16) -> pb::Prediction {
         height: a.height,
         width: a.width,
         dtype: pb::Dtype::F16 as i32,
-        depth: depth.into(),
-        log_sigma: log_sigma.into(),
+        depth: encode_f16(&depth),
+        log_sigma: encode_f16(&log_sigma),
     }
 }
 
@@ -108,11 +119,12 @@ async fn side(
     mut c: WorkerServiceClient<AuthChannel>,
     a: pb::Assignment,
     args: &BenchArgs,
+    n: usize,
     seed: u16,
 ) -> anyhow::Result<Vec<f64>> {
     let mut times = Vec::new();
     for step in 0..WARMUP + args.iters {
-        let p = prediction(step, args, seed);
+        let p = prediction(step, args, n, seed);
         let t = Instant::now();
         let r = c
             .exchange(pb::ExchangeRequest {
@@ -147,6 +159,7 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     if args.iters == 0 {
         bail!("--iters must be at least 1");
     }
+    let n = map_len(&args)?;
     let dir = tempfile::tempdir().context("creating a temporary data dir")?;
     // Authenticated like a real deployment, so the timing includes the token check.
     let token = Token::random();
@@ -180,19 +193,17 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
     let a_sup = assignment(&mut sup, &sup_id).await?;
     let a_unsup = assignment(&mut unsup, &unsup_id).await?;
 
-    // f16 encoding of one side's f32 maps, as a worker does it before each exchange.
-    let n = (args.batch * args.height * args.width) as usize;
+    // The codec on one side's f32 maps, as a worker encodes them before each exchange and decodes the peer's.
     let f32s: Vec<f32> = (0..2 * n).map(|i| 1.0 + (i % 1000) as f32 * 0.05).collect();
     let t = Instant::now();
-    let mut enc = vec![half::f16::ZERO; f32s.len()];
-    half::slice::HalfFloatSliceExt::convert_from_f32_slice(&mut enc[..], &f32s);
-    let mut dec = vec![0f32; f32s.len()];
-    half::slice::HalfFloatSliceExt::convert_to_f32_slice(&enc[..], &mut dec);
+    let enc = encode_f16(&f32s);
+    let dec = decode_f16(&enc)?;
     let codec_ms = t.elapsed().as_secs_f64() * 1e3;
+    anyhow::ensure!(dec.len() == f32s.len(), "the codec lost values");
 
     let (s, u) = tokio::join!(
-        side(sup, a_sup, &args, 0x1234),
-        side(unsup, a_unsup, &args, 0x4321)
+        side(sup, a_sup, &args, n, 0x1234),
+        side(unsup, a_unsup, &args, n, 0x4321)
     );
     let (mut s, mut u) = (s?, u?);
     let exchanges = running.core.exchanges(&job_id)?;

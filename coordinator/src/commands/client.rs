@@ -4,6 +4,7 @@
 use crate::sweep::report::{Split, SweepReport};
 use anyhow::{bail, Context};
 use mdd_api::auth::{with_token, AuthChannel, Token};
+use mdd_api::conversions::branch_field;
 use mdd_api::pb;
 use mdd_api::pb::job_service_client::JobServiceClient;
 use mdd_common::spec::Branch;
@@ -96,18 +97,7 @@ pub fn state_name(state: i32) -> &'static str {
 }
 
 pub fn branch_name(b: i32) -> &'static str {
-    match pb::Branch::try_from(b) {
-        Ok(pb::Branch::Sup) => "sup",
-        Ok(pb::Branch::Unsup) => "unsup",
-        _ => "?",
-    }
-}
-
-fn pb_branch(b: Branch) -> i32 {
-    match b {
-        Branch::Sup => pb::Branch::Sup as i32,
-        Branch::Unsup => pb::Branch::Unsup as i32,
-    }
+    branch_field(b, "branch").map_or("?", Branch::as_str)
 }
 
 /// Submit a job file, or a sweep file (one with a `[sweep]` table); prints the job id(s) on stdout, one per
@@ -259,21 +249,20 @@ pub async fn watch(url: &str, job_id: &str) -> anyhow::Result<()> {
     let mut last_state = -1;
     while let Some(ev) = events.next().await {
         match ev.map_err(|s| refused("watch", s))?.event {
-            Some(pb::job_event::Event::Status(s)) => {
-                if s.state != last_state {
-                    println!(
-                        "{} {}{}",
-                        s.job_id,
-                        state_name(s.state),
-                        if s.message.is_empty() {
-                            String::new()
-                        } else {
-                            format!(": {}", s.message)
-                        }
-                    );
-                    last_state = s.state;
-                }
+            Some(pb::job_event::Event::Status(s)) if s.state != last_state => {
+                println!(
+                    "{} {}{}",
+                    s.job_id,
+                    state_name(s.state),
+                    if s.message.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", s.message)
+                    }
+                );
+                last_state = s.state;
             }
+            Some(pb::job_event::Event::Status(_)) => {}
             Some(pb::job_event::Event::Metrics(m)) => {
                 let total = m.losses.get("total").copied().unwrap_or(f64::NAN);
                 println!(
@@ -335,7 +324,7 @@ pub async fn export(
     let mut stream = c
         .download_checkpoint(pb::DownloadCheckpointRequest {
             job_id: job_id.to_string(),
-            branch: pb_branch(branch),
+            branch: pb::Branch::from(branch).into(),
             step,
         })
         .await

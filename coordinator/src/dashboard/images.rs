@@ -2,8 +2,8 @@
 //! exchanged (or previewed) f16 maps coloured with the paper's colour maps — magma on disparity for depth, hot
 //! on log σ for uncertainty (`mdd_common::viz`) — and the input thumbnail a worker sends with its metrics.
 
-use crate::state::rendezvous::{MapDType, Maps};
 use bytes::Bytes;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::viz::{self, VizError};
 
 /// A PNG and its size.
@@ -18,8 +18,6 @@ pub struct Picture {
 pub enum PictureError {
     #[error("the maps of step {step} hold no sample")]
     Empty { step: u64 },
-    #[error("the maps of step {step}: {detail}")]
-    Layout { step: u64, detail: String },
     #[error("colouring the maps: {0}")]
     Colour(#[from] VizError),
     #[error("the input thumbnail of step {step} is not a readable PNG ({source}); the worker sent it with its metrics")]
@@ -29,49 +27,23 @@ pub enum PictureError {
     },
 }
 
-/// Depth and log σ of the first sample of `maps`, as f32, row-major.
-pub fn first_sample(maps: &Maps) -> Result<(Vec<f32>, Vec<f32>), PictureError> {
-    if maps.batch == 0 || maps.height == 0 || maps.width == 0 {
-        return Err(PictureError::Empty { step: maps.step });
-    }
-    let n = maps.height as usize * maps.width as usize;
-    let bytes = n * maps.dtype.size();
-    let decode = |name: &str, b: &Bytes| -> Result<Vec<f32>, PictureError> {
-        if b.len() < bytes {
-            return Err(PictureError::Layout {
-                step: maps.step,
-                detail: format!(
-                    "{name} has {} bytes, one {}x{} map needs {bytes}",
-                    b.len(),
-                    maps.width,
-                    maps.height
-                ),
-            });
-        }
-        Ok(match maps.dtype {
-            MapDType::F16 => b[..bytes]
-                .chunks_exact(2)
-                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
-                .collect(),
-        })
-    };
-    Ok((
-        decode("depth", &maps.depth)?,
-        decode("log σ", &maps.log_sigma)?,
-    ))
+/// Depth and log σ of the first sample of `maps`, as f32, row-major (the maps were checked on arrival).
+pub fn first_sample(maps: &CheckedPrediction) -> Result<(Vec<f32>, Vec<f32>), PictureError> {
+    maps.first_sample()
+        .ok_or(PictureError::Empty { step: maps.step() })
 }
 
 /// The first sample's depth (magma on 1/depth, Monodepth2's min–95th-percentile range) and uncertainty (hot
 /// on log σ, min–max), at the maps' resolution.
-pub fn depth_and_sigma(maps: &Maps) -> Result<(Picture, Picture), PictureError> {
+pub fn depth_and_sigma(maps: &CheckedPrediction) -> Result<(Picture, Picture), PictureError> {
     let (depth, log_sigma) = first_sample(maps)?;
-    let (w, h) = (maps.width as usize, maps.height as usize);
+    let (w, h) = (maps.width() as usize, maps.height() as usize);
     let depth_png = viz::depth_to_png(&depth, w, h)?;
     let sigma_png = viz::log_sigma_to_png(&log_sigma, w, h)?;
     let picture = |png: Vec<u8>| Picture {
         png: png.into(),
-        width: maps.width,
-        height: maps.height,
+        width: maps.width(),
+        height: maps.height(),
     };
     Ok((picture(depth_png), picture(sigma_png)))
 }
@@ -90,31 +62,26 @@ pub fn thumbnail(png: &Bytes, step: u64) -> Result<Picture, PictureError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn f16s(values: &[f32]) -> Bytes {
-        values
-            .iter()
-            .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-            .collect::<Vec<u8>>()
-            .into()
-    }
+    use mdd_api::codec::encode_f16;
+    use mdd_api::pb;
 
     /// Two samples of 3×2; the first has depths 1..6 m and log σ −2..3, the second is constant.
-    fn two_samples() -> Maps {
+    fn two_samples() -> CheckedPrediction {
         let mut depth: Vec<f32> = (1..=6).map(|d| d as f32).collect();
         depth.extend([50.0; 6]);
         let mut ls: Vec<f32> = (-2..=3).map(|s| s as f32).collect();
         ls.extend([0.0; 6]);
-        Maps {
+        CheckedPrediction::check(pb::Prediction {
             step: 4,
             sample_ids: vec!["a".into(), "b".into()],
             batch: 2,
             height: 2,
             width: 3,
-            dtype: MapDType::F16,
-            depth: f16s(&depth),
-            log_sigma: f16s(&ls),
-        }
+            dtype: pb::Dtype::F16 as i32,
+            depth: encode_f16(&depth),
+            log_sigma: encode_f16(&ls),
+        })
+        .unwrap()
     }
 
     #[test]
@@ -140,14 +107,17 @@ mod tests {
     }
 
     #[test]
-    fn short_maps_and_bad_thumbnails_say_what_is_wrong() {
-        let mut maps = two_samples();
-        maps.log_sigma = maps.log_sigma.slice(..4);
-        let err = first_sample(&maps).unwrap_err().to_string();
-        assert!(
-            err.contains("log σ has 4 bytes") && err.contains("step 4"),
-            "{err}"
-        );
+    fn empty_maps_and_bad_thumbnails_say_what_is_wrong() {
+        let empty = CheckedPrediction::check(pb::Prediction {
+            step: 4,
+            dtype: pb::Dtype::F16 as i32,
+            height: 2,
+            width: 3,
+            ..Default::default()
+        })
+        .unwrap();
+        let err = first_sample(&empty).unwrap_err().to_string();
+        assert_eq!(err, "the maps of step 4 hold no sample");
         let err = thumbnail(&Bytes::from_static(b"not a png"), 7)
             .unwrap_err()
             .to_string();

@@ -4,8 +4,8 @@
 
 use super::images::{self, Picture};
 use crate::state::live::LiveView;
-use crate::state::rendezvous::Maps;
 use bytes::Bytes;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::Branch;
 use serde::Serialize;
 
@@ -74,14 +74,14 @@ impl SampleRow {
 pub struct RowSource {
     pub step: u64,
     pub thumbnail: Option<Bytes>,
-    pub maps: Vec<(Branch, Maps)>,
+    pub maps: Vec<(Branch, CheckedPrediction)>,
 }
 
 /// The newest step at which the live view holds maps of every branch in `branches`: from the latest
 /// exchanged pair when it is of that step, otherwise from the previews sent with metrics.
 pub fn assemble(live: &LiveView, job_id: &str, branches: &[Branch]) -> Option<RowSource> {
     let pair = live.latest_pair(job_id);
-    let previews: Vec<(Branch, Maps)> = branches
+    let previews: Vec<(Branch, CheckedPrediction)> = branches
         .iter()
         .filter_map(|b| live.preview(job_id, *b).map(|p| (*b, p.maps)))
         .collect();
@@ -89,12 +89,12 @@ pub fn assemble(live: &LiveView, job_id: &str, branches: &[Branch]) -> Option<Ro
         .iter()
         .filter_map(|b| live.thumbnail(job_id, *b))
         .collect();
-    let mut steps: Vec<u64> = previews.iter().map(|(_, m)| m.step).collect();
+    let mut steps: Vec<u64> = previews.iter().map(|(_, m)| m.step()).collect();
     steps.extend(pair.as_ref().map(|p| p.step));
     steps.sort_unstable();
     steps.dedup();
     for step in steps.into_iter().rev() {
-        let maps: Option<Vec<(Branch, Maps)>> = branches
+        let maps: Option<Vec<(Branch, CheckedPrediction)>> = branches
             .iter()
             .map(|b| {
                 let from_pair = pair.as_ref().filter(|p| p.step == step).map(|p| match b {
@@ -104,7 +104,7 @@ pub fn assemble(live: &LiveView, job_id: &str, branches: &[Branch]) -> Option<Ro
                 let from_preview = || {
                     previews
                         .iter()
-                        .find(|(pb, m)| pb == b && m.step == step)
+                        .find(|(pb, m)| pb == b && m.step() == step)
                         .map(|(_, m)| m.clone())
                 };
                 from_pair.or_else(from_preview).map(|m| (*b, m))
@@ -146,7 +146,7 @@ impl RowSource {
         let sample_id = self
             .maps
             .first()
-            .and_then(|(_, m)| m.sample_ids.first().cloned())
+            .and_then(|(_, m)| m.sample_ids().first().cloned())
             .unwrap_or_default();
         Ok(SampleRow {
             step: self.step,
@@ -162,26 +162,22 @@ impl RowSource {
 mod tests {
     use super::*;
     use crate::state::live::{LatestPair, Preview, Thumbnail};
-    use crate::state::rendezvous::MapDType;
+    use mdd_api::codec::encode_f16;
+    use mdd_api::pb;
 
-    fn maps(step: u64, batch: u32, depth: f32) -> Maps {
+    fn maps(step: u64, batch: u32, depth: f32) -> CheckedPrediction {
         let n = batch as usize * 4 * 6;
-        let f16 = |v: f32| -> Bytes {
-            std::iter::repeat_n(half::f16::from_f32(v).to_le_bytes(), n)
-                .flatten()
-                .collect::<Vec<u8>>()
-                .into()
-        };
-        Maps {
+        CheckedPrediction::check(pb::Prediction {
             step,
             sample_ids: (0..batch).map(|i| format!("s{i}")).collect(),
             batch,
             height: 4,
             width: 6,
-            dtype: MapDType::F16,
-            depth: f16(depth),
-            log_sigma: f16(-1.0),
-        }
+            dtype: pb::Dtype::F16 as i32,
+            depth: encode_f16(&vec![depth; n]),
+            log_sigma: encode_f16(&vec![-1.0; n]),
+        })
+        .unwrap()
     }
 
     fn thumb(step: u64) -> Thumbnail {
@@ -245,7 +241,10 @@ mod tests {
         // The previews' step 8 is newer than the pair's step 7.
         let src = assemble(&live, "j", &both).unwrap();
         assert_eq!((src.step, src.thumbnail.is_some()), (8, true));
-        assert!(src.maps.iter().all(|(_, m)| m.batch == 1 && m.step == 8));
+        assert!(src
+            .maps
+            .iter()
+            .all(|(_, m)| m.batch() == 1 && m.step() == 8));
         // Without previews the pair's step makes a row, without an input picture.
         let live2 = LiveView::default();
         live2.set_pair("j", live.latest_pair("j").unwrap());

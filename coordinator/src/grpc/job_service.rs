@@ -3,6 +3,7 @@
 use crate::grpc::conversions;
 use crate::state::events::Event;
 use crate::state::Coordinator;
+use mdd_api::conversions::branch_field;
 use mdd_api::pb;
 use mdd_api::pb::job_service_server::JobService;
 use std::pin::Pin;
@@ -30,7 +31,7 @@ fn status_event(core: &Coordinator, job_id: &str) -> Result<(pb::JobEvent, bool)
     let done = view.record.state.is_terminal();
     Ok((
         pb::JobEvent {
-            event: Some(pb::job_event::Event::Status(conversions::job_status(&view))),
+            event: Some(pb::job_event::Event::Status((&view).into())),
         },
         done,
     ))
@@ -77,20 +78,9 @@ async fn watch(
                     return;
                 }
             },
-            Event::Metrics(m) => (
-                ok(pb::job_event::Event::Metrics(conversions::metric_to_pb(m))),
-                false,
-            ),
-            Event::Eval(e) => (
-                ok(pb::job_event::Event::Eval(conversions::eval_to_pb(e))),
-                false,
-            ),
-            Event::Checkpoint(c) => (
-                ok(pb::job_event::Event::Checkpoint(
-                    conversions::checkpoint_to_pb(c),
-                )),
-                false,
-            ),
+            Event::Metrics(m) => (ok(pb::job_event::Event::Metrics(m.into())), false),
+            Event::Eval(e) => (ok(pb::job_event::Event::Eval(e.into())), false),
+            Event::Checkpoint(c) => (ok(pb::job_event::Event::Checkpoint(c.into())), false),
         };
         if tx.send(Ok(msg)).await.is_err() || done {
             return;
@@ -125,19 +115,14 @@ impl JobService for JobApi {
         req: Request<pb::GetJobRequest>,
     ) -> Result<Response<pb::JobStatus>, Status> {
         let view = self.core.job_view(&req.into_inner().job_id)?;
-        Ok(Response::new(conversions::job_status(&view)))
+        Ok(Response::new((&view).into()))
     }
 
     async fn list_jobs(
         &self,
         _req: Request<pb::ListJobsRequest>,
     ) -> Result<Response<pb::ListJobsResponse>, Status> {
-        let jobs = self
-            .core
-            .job_views()?
-            .iter()
-            .map(conversions::job_status)
-            .collect();
+        let jobs = self.core.job_views()?.iter().map(Into::into).collect();
         Ok(Response::new(pb::ListJobsResponse { jobs }))
     }
 
@@ -147,9 +132,7 @@ impl JobService for JobApi {
     ) -> Result<Response<pb::JobStatus>, Status> {
         let job_id = req.into_inner().job_id;
         self.core.cancel(&job_id)?;
-        Ok(Response::new(conversions::job_status(
-            &self.core.job_view(&job_id)?,
-        )))
+        Ok(Response::new((&self.core.job_view(&job_id)?).into()))
     }
 
     type WatchJobStream = EventStream;
@@ -173,8 +156,8 @@ impl JobService for JobApi {
     ) -> Result<Response<pb::JobHistory>, Status> {
         let (metrics, evals) = self.core.history(&req.into_inner().job_id)?;
         Ok(Response::new(pb::JobHistory {
-            metrics: metrics.iter().map(conversions::metric_to_pb).collect(),
-            evals: evals.iter().map(conversions::eval_to_pb).collect(),
+            metrics: metrics.iter().map(Into::into).collect(),
+            evals: evals.iter().map(Into::into).collect(),
         }))
     }
 
@@ -185,7 +168,7 @@ impl JobService for JobApi {
         req: Request<pb::DownloadCheckpointRequest>,
     ) -> Result<Response<ChunkStream>, Status> {
         let req = req.into_inner();
-        let branch = conversions::branch_from_pb(req.branch, "branch")?;
+        let branch = branch_field(req.branch, "branch")?;
         let record = self.core.find_checkpoint(&req.job_id, branch, req.step)?;
         let (record, bytes) = self.core.read_checkpoint(&record.id).await?;
         let chunks = conversions::checkpoint_chunks(&record, bytes);

@@ -1,11 +1,9 @@
 //! The gRPC worker service: handlers translate between the wire and the coordinator's worker, exchange and
 //! checkpoint operations.
 
-use crate::grpc::conversions;
-use crate::state::checkpoints::UploadHeader;
-use crate::state::workers::{EvalResult, HeartbeatAnswer, StepMetrics, WorkerInfo};
+use crate::grpc::conversions::{self, required};
 use crate::state::Coordinator;
-use crate::store::records::EvalSplit;
+use mdd_api::conversions::branch_field;
 use mdd_api::pb;
 use mdd_api::pb::worker_service_server::WorkerService;
 use std::pin::Pin;
@@ -26,24 +24,13 @@ impl WorkerApi {
     }
 }
 
-fn required<T>(v: Option<T>, field: &str) -> Result<T, Status> {
-    v.ok_or_else(|| Status::invalid_argument(format!("{field}: missing")))
-}
-
 #[tonic::async_trait]
 impl WorkerService for WorkerApi {
     async fn register(
         &self,
         req: Request<pb::RegisterRequest>,
     ) -> Result<Response<pb::RegisterResponse>, Status> {
-        let r = req.into_inner();
-        let info = WorkerInfo {
-            branch: conversions::branch_from_pb(r.branch, "branch")?,
-            device: r.device,
-            version: r.version,
-            hostname: r.hostname,
-            threads: r.threads,
-        };
+        let info = req.into_inner().try_into()?;
         let worker_id = self.core.register(info, Instant::now())?;
         Ok(Response::new(pb::RegisterResponse {
             worker_id,
@@ -59,25 +46,7 @@ impl WorkerService for WorkerApi {
         let answer = self
             .core
             .heartbeat(&r.worker_id, &r.assignment_id, r.step, Instant::now())?;
-        use pb::heartbeat_response::Action;
-        let action = match answer {
-            HeartbeatAnswer::Idle => Action::Idle(pb::Idle {}),
-            HeartbeatAnswer::Proceed => Action::Proceed(pb::Proceed {}),
-            HeartbeatAnswer::Assign {
-                assignment,
-                spec_toml,
-            } => Action::Assign(conversions::assignment_to_pb(&assignment, &spec_toml)),
-            HeartbeatAnswer::Cancel {
-                assignment_id,
-                reason,
-            } => Action::Cancel(pb::Cancel {
-                assignment_id,
-                reason,
-            }),
-        };
-        Ok(Response::new(pb::HeartbeatResponse {
-            action: Some(action),
-        }))
+        Ok(Response::new(answer.into()))
     }
 
     async fn exchange(
@@ -85,14 +54,15 @@ impl WorkerService for WorkerApi {
         req: Request<pb::ExchangeRequest>,
     ) -> Result<Response<pb::ExchangeResponse>, Status> {
         let r = req.into_inner();
-        let branch = conversions::branch_from_pb(r.branch, "branch")?;
-        let maps = conversions::maps_from_pb(r.prediction)?;
+        let branch = branch_field(r.branch, "branch")?;
+        // Checked in the rendezvous, where a bad second arrival fails its waiting peer too.
+        let maps = required(r.prediction, "prediction")?;
         let peer = self
             .core
             .exchange(&r.job_id, &r.assignment_id, branch, maps)
             .await?;
         Ok(Response::new(pb::ExchangeResponse {
-            peer: Some(conversions::maps_to_pb(peer)),
+            peer: Some(peer.into()),
         }))
     }
 
@@ -101,20 +71,10 @@ impl WorkerService for WorkerApi {
         req: Request<pb::ReportMetricsRequest>,
     ) -> Result<Response<pb::ReportAck>, Status> {
         let r = req.into_inner();
-        let p = required(r.point, "point")?;
-        let m = StepMetrics {
-            step: p.step,
-            losses: p.losses.into_iter().collect(),
-            lr: p.lr,
-            step_ms: p.step_ms,
-            exchange_ms: p.exchange_ms,
-            non_finite: p.non_finite,
-        };
+        let m = required(r.point, "point")?.into();
         let thumb = (!r.thumbnail_png.is_empty()).then_some(r.thumbnail_png);
-        let preview = r
-            .preview
-            .map(|p| conversions::maps_from_pb(Some(p)))
-            .transpose()?;
+        // Checked when recorded, after the metrics it came with.
+        let preview = r.preview;
         self.core
             .record_metrics(&r.job_id, &r.assignment_id, m, thumb, preview)?;
         Ok(Response::new(pb::ReportAck {}))
@@ -125,17 +85,7 @@ impl WorkerService for WorkerApi {
         req: Request<pb::ReportEvalRequest>,
     ) -> Result<Response<pb::ReportAck>, Status> {
         let r = req.into_inner();
-        let p = required(r.point, "point")?;
-        let split: EvalSplit = p
-            .split
-            .parse()
-            .map_err(|e: String| Status::invalid_argument(format!("point.split: {e}")))?;
-        let e = EvalResult {
-            step: p.step,
-            split,
-            metrics: p.metrics.into_iter().collect(),
-            images: p.images,
-        };
+        let e = required(r.point, "point")?.try_into()?;
         self.core.record_eval(&r.job_id, &r.assignment_id, e)?;
         Ok(Response::new(pb::ReportAck {}))
     }
@@ -168,14 +118,7 @@ impl WorkerService for WorkerApi {
                 ))
             }
         };
-        let mut upload = self.core.begin_upload(UploadHeader {
-            job_id: header.job_id,
-            assignment_id: header.assignment_id,
-            branch: conversions::branch_from_pb(header.branch, "header.branch")?,
-            step: header.step,
-            size_bytes: header.size_bytes,
-            sha256: header.sha256,
-        })?;
+        let mut upload = self.core.begin_upload(header.try_into()?)?;
         while let Some(msg) = stream.next().await {
             match msg?.part {
                 Some(Part::Data(bytes)) => upload.write(&bytes)?,
@@ -187,7 +130,7 @@ impl WorkerService for WorkerApi {
             }
         }
         let record = self.core.finish_upload(upload).await?;
-        Ok(Response::new(conversions::checkpoint_to_pb(&record)))
+        Ok(Response::new((&record).into()))
     }
 
     type FetchCheckpointStream = ChunkStream;

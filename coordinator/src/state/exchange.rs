@@ -3,20 +3,23 @@
 
 use crate::error::CoordError;
 use crate::state::live::LatestPair;
-use crate::state::rendezvous::{Maps, SlotKey};
+use crate::state::rendezvous::SlotKey;
 use crate::state::Coordinator;
 use crate::store::records::now_ms;
+use mdd_api::pb;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::{Branch, JobKind};
 
 impl Coordinator {
-    /// Hand in one branch's maps for a step and wait for the other branch's.
+    /// Hand in one branch's maps for a step, as they came from the network (the rendezvous checks them), and
+    /// wait for the other branch's.
     pub async fn exchange(
         &self,
         job_id: &str,
         assignment_id: &str,
         branch: Branch,
-        maps: Maps,
-    ) -> Result<Maps, CoordError> {
+        maps: pb::Prediction,
+    ) -> Result<CheckedPrediction, CoordError> {
         let (generation, timeout) = {
             let reg = self.registry();
             let a = reg.current(job_id, assignment_id)?;
@@ -54,14 +57,13 @@ impl Coordinator {
             generation,
             step: maps.step,
         };
-        let ours = maps.clone();
         let exchanged = self.rendezvous.exchange(key, branch, maps, timeout).await?;
-        if exchanged.completed_here {
+        if let Some(ours) = exchanged.completed {
             let (sup, unsup) = match branch {
                 Branch::Sup => (ours, exchanged.peer.clone()),
                 Branch::Unsup => (exchanged.peer.clone(), ours),
             };
-            let step = sup.step;
+            let step = sup.step();
             self.live.set_pair(
                 job_id,
                 LatestPair {

@@ -1,7 +1,7 @@
 //! What the coordinator keeps in memory for the dashboard: each job's latest exchanged pair of predictions
 //! and each branch's latest input thumbnail and own prediction preview. Nothing here is persisted.
 
-use crate::state::rendezvous::Maps;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::Branch;
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -11,8 +11,8 @@ use std::sync::Mutex;
 pub struct LatestPair {
     pub step: u64,
     pub generation: u64,
-    pub sup: Maps,
-    pub unsup: Maps,
+    pub sup: CheckedPrediction,
+    pub unsup: CheckedPrediction,
     pub at_ms: i64,
 }
 
@@ -27,7 +27,7 @@ pub struct Thumbnail {
 /// A branch's own maps of one sample, sent with its metrics.
 #[derive(Clone, Debug)]
 pub struct Preview {
-    pub maps: Maps,
+    pub maps: CheckedPrediction,
     pub at_ms: i64,
 }
 

@@ -1,127 +1,16 @@
 //! The exchange rendezvous: both branches' predictions for (job, run, step) meet here. The first arrival waits
-//! (up to the job's timeout) for the second; the pair is checked (same step, sample ids and shape, f16, finite
-//! values, positive depth) and each side gets the other's maps, or both get the same error.
+//! (up to the job's timeout) for the second; each arrival passes the API crate's check of a prediction (f16,
+//! layout, finite values, positive depth), the pair passes the pair check (same step, shape and sample ids),
+//! and each side gets the other's maps, still encoded, or both get the same error.
 
 use crate::state::histogram::Histogram;
-use bytes::Bytes;
+use mdd_api::pb;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::Branch;
 use std::collections::HashMap;
 use std::sync::Mutex;
 use std::time::Duration;
 use tokio::sync::oneshot;
-
-/// Element type of the exchanged maps.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MapDType {
-    /// IEEE half precision, little-endian.
-    F16,
-}
-
-impl MapDType {
-    pub fn size(self) -> usize {
-        match self {
-            MapDType::F16 => 2,
-        }
-    }
-}
-
-/// One branch's detached predictions for one batch, as they travel (f16 bytes, not decoded).
-#[derive(Clone, Debug, PartialEq)]
-pub struct Maps {
-    pub step: u64,
-    pub sample_ids: Vec<String>,
-    pub batch: u32,
-    pub height: u32,
-    pub width: u32,
-    pub dtype: MapDType,
-    pub depth: Bytes,
-    pub log_sigma: Bytes,
-}
-
-impl Maps {
-    /// Bytes of both maps.
-    pub fn payload_bytes(&self) -> usize {
-        self.depth.len() + self.log_sigma.len()
-    }
-
-    /// Layout and values of one side on its own.
-    pub fn check(&self) -> Result<(), String> {
-        if self.sample_ids.len() != self.batch as usize {
-            return Err(format!(
-                "{} sample ids for a batch of {}",
-                self.sample_ids.len(),
-                self.batch
-            ));
-        }
-        let want =
-            self.batch as usize * self.height as usize * self.width as usize * self.dtype.size();
-        for (name, map) in [("depth", &self.depth), ("log σ", &self.log_sigma)] {
-            if map.len() != want {
-                return Err(format!(
-                    "{name} has {} bytes, expected {}x{}x{} f16 = {want}",
-                    map.len(),
-                    self.batch,
-                    self.height,
-                    self.width
-                ));
-            }
-        }
-        if let Some(i) = first_f16(&self.depth, |h| !f16_is_finite(h) || !f16_is_positive(h)) {
-            return Err(format!(
-                "depth value {} at index {i} is not a positive finite number",
-                f16_at(&self.depth, i)
-            ));
-        }
-        if let Some(i) = first_f16(&self.log_sigma, |h| !f16_is_finite(h)) {
-            return Err(format!(
-                "log σ value {} at index {i} is not finite",
-                f16_at(&self.log_sigma, i)
-            ));
-        }
-        Ok(())
-    }
-}
-
-fn f16_is_finite(bits: u16) -> bool {
-    bits & 0x7c00 != 0x7c00
-}
-
-fn f16_is_positive(bits: u16) -> bool {
-    bits & 0x8000 == 0 && bits & 0x7fff != 0
-}
-
-fn f16_at(bytes: &[u8], i: usize) -> f32 {
-    half::f16::from_bits(u16::from_le_bytes([bytes[2 * i], bytes[2 * i + 1]])).to_f32()
-}
-
-fn first_f16(bytes: &[u8], bad: impl Fn(u16) -> bool) -> Option<usize> {
-    bytes
-        .chunks_exact(2)
-        .position(|c| bad(u16::from_le_bytes([c[0], c[1]])))
-}
-
-/// Two arrivals belong together when they agree on everything but their values.
-fn check_pair(a: &Maps, b: &Maps) -> Result<(), String> {
-    if a.step != b.step {
-        return Err(format!("steps differ: {} and {}", a.step, b.step));
-    }
-    if a.sample_ids != b.sample_ids {
-        return Err(format!(
-            "sample ids differ: {:?} and {:?}",
-            a.sample_ids, b.sample_ids
-        ));
-    }
-    if (a.batch, a.height, a.width) != (b.batch, b.height, b.width) {
-        return Err(format!(
-            "shapes differ: {}x{}x{} and {}x{}x{}",
-            a.batch, a.height, a.width, b.batch, b.height, b.width
-        ));
-    }
-    if a.dtype != b.dtype {
-        return Err(format!("dtypes differ: {:?} and {:?}", a.dtype, b.dtype));
-    }
-    Ok(())
-}
 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ExchangeError {
@@ -158,17 +47,18 @@ pub struct SlotKey {
 #[derive(Clone, Debug)]
 pub struct Exchanged {
     /// The other branch's maps.
-    pub peer: Maps,
-    /// True for the arrival that completed the pair (exactly one of the two), so the pair is counted once.
-    pub completed_here: bool,
+    pub peer: CheckedPrediction,
+    /// This arrival's own maps, checked, for the arrival that completed the pair (exactly one of the two), so
+    /// the pair is counted and kept once.
+    pub completed: Option<CheckedPrediction>,
 }
 
 struct Waiting {
     branch: Branch,
-    maps: Maps,
+    maps: CheckedPrediction,
     /// Identifies this arrival, so that its cleanup never removes a later one.
     ticket: u64,
-    reply: oneshot::Sender<Result<Maps, ExchangeError>>,
+    reply: oneshot::Sender<Result<CheckedPrediction, ExchangeError>>,
 }
 
 /// Pending first arrivals by (job, run, step).
@@ -214,13 +104,13 @@ impl Rendezvous {
         Rendezvous::default()
     }
 
-    /// Hand in `maps` of `branch` and wait for the other branch's. Successful waits are observed into
-    /// [`Rendezvous::latency`].
+    /// Hand in `maps` of `branch`, as they came from the network, and wait for the other branch's.
+    /// Successful waits are observed into [`Rendezvous::latency`].
     pub async fn exchange(
         &self,
         key: SlotKey,
         branch: Branch,
-        maps: Maps,
+        maps: pb::Prediction,
         timeout: Duration,
     ) -> Result<Exchanged, ExchangeError> {
         let arrived = std::time::Instant::now();
@@ -235,11 +125,11 @@ impl Rendezvous {
         &self,
         key: SlotKey,
         branch: Branch,
-        maps: Maps,
+        maps: pb::Prediction,
         timeout: Duration,
     ) -> Result<Exchanged, ExchangeError> {
         let step = key.step;
-        let invalid = |detail| ExchangeError::Invalid {
+        let invalid = |detail: String| ExchangeError::Invalid {
             branch,
             step,
             detail,
@@ -268,7 +158,8 @@ impl Rendezvous {
                 None => {
                     // A first arrival that is malformed on its own is refused now rather than after
                     // its peer's wait; a second arrival is checked in `complete`, which answers both.
-                    maps.check().map_err(invalid)?;
+                    let maps =
+                        CheckedPrediction::check(maps).map_err(|e| invalid(e.to_string()))?;
                     let ticket = self
                         .tickets
                         .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -294,7 +185,7 @@ impl Rendezvous {
         match tokio::time::timeout(timeout, rx).await {
             Ok(Ok(answer)) => answer.map(|peer| Exchanged {
                 peer,
-                completed_here: false,
+                completed: None,
             }),
             Ok(Err(_)) => Err(ExchangeError::Aborted(
                 "the rendezvous was dropped".to_string(),
@@ -307,40 +198,39 @@ impl Rendezvous {
         }
     }
 
-    /// The second arrival meets the first: check, answer the first, return the answer of the second.
+    /// The second arrival meets the first: check it and the pair, answer the first, return the answer of the
+    /// second.
     fn complete(
         &self,
         first: Waiting,
         branch: Branch,
-        maps: Maps,
+        maps: pb::Prediction,
     ) -> Result<Exchanged, ExchangeError> {
         let step = maps.step;
-        let verdict = first
-            .maps
-            .check()
-            .map_err(|detail| ExchangeError::Invalid {
-                branch: first.branch,
+        let verdict = CheckedPrediction::check(maps)
+            .map_err(|e| ExchangeError::Invalid {
+                branch,
                 step,
-                detail,
+                detail: e.to_string(),
             })
-            .and_then(|_| {
-                maps.check().map_err(|detail| ExchangeError::Invalid {
-                    branch,
-                    step,
-                    detail,
-                })
-            })
-            .and_then(|_| {
-                check_pair(&first.maps, &maps)
-                    .map_err(|detail| ExchangeError::Mismatch { step, detail })
+            .and_then(|maps| {
+                first
+                    .maps
+                    .header()
+                    .check_pair(&maps.header(), [first.branch.as_str(), branch.as_str()])
+                    .map_err(|e| ExchangeError::Mismatch {
+                        step,
+                        detail: e.to_string(),
+                    })?;
+                Ok(maps)
             });
         match verdict {
-            Ok(()) => {
+            Ok(maps) => {
                 // The first arrival may have gone in the meantime; the second still gets its maps.
-                let _ = first.reply.send(Ok(maps));
+                let _ = first.reply.send(Ok(maps.clone()));
                 Ok(Exchanged {
                     peer: first.maps,
-                    completed_here: true,
+                    completed: Some(maps),
                 })
             }
             Err(e) => {
@@ -376,28 +266,30 @@ impl Rendezvous {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mdd_api::codec::{decode_f16, encode_f16};
     use std::sync::Arc;
 
-    fn f16_bytes(values: &[f32]) -> Bytes {
-        values
-            .iter()
-            .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-            .collect::<Vec<u8>>()
-            .into()
-    }
-
-    fn maps(step: u64, ids: &[&str], depth: f32) -> Maps {
-        let n = ids.len() * 2 * 3;
-        Maps {
+    fn sized(step: u64, ids: &[&str], depth: f32, height: u32, width: u32) -> pb::Prediction {
+        let n = ids.len() * (height * width) as usize;
+        pb::Prediction {
             step,
             sample_ids: ids.iter().map(|s| s.to_string()).collect(),
             batch: ids.len() as u32,
-            height: 2,
-            width: 3,
-            dtype: MapDType::F16,
-            depth: f16_bytes(&vec![depth; n]),
-            log_sigma: f16_bytes(&vec![-1.0; n]),
+            height,
+            width,
+            dtype: pb::Dtype::F16 as i32,
+            depth: encode_f16(&vec![depth; n]),
+            log_sigma: encode_f16(&vec![-1.0; n]),
         }
+    }
+
+    fn maps(step: u64, ids: &[&str], depth: f32) -> pb::Prediction {
+        sized(step, ids, depth, 2, 3)
+    }
+
+    /// The first depth value of forwarded maps.
+    fn depth0(p: &CheckedPrediction) -> f32 {
+        decode_f16(p.depth()).unwrap()[0]
     }
 
     fn key(step: u64) -> SlotKey {
@@ -426,10 +318,13 @@ mod tests {
             .await
             .unwrap();
         let first = first.await.unwrap().unwrap();
-        assert_eq!(f16_at(&first.peer.depth, 0), 7.0);
-        assert_eq!(f16_at(&second.peer.depth, 0), 2.0);
-        // exactly one side counts the exchange
-        assert!(second.completed_here && !first.completed_here);
+        assert_eq!(depth0(&first.peer), 7.0);
+        assert_eq!(depth0(&second.peer), 2.0);
+        // exactly one side counts the exchange, and has its own maps to keep
+        assert!(first.completed.is_none());
+        assert_eq!(depth0(&second.completed.unwrap()), 7.0);
+        // the bytes are forwarded as they came
+        assert_eq!(first.peer.depth(), &maps(3, &["a", "b"], 7.0).depth);
         assert_eq!(rv.waiting(), 0);
         // both arrivals' waits are in the latency histogram
         assert_eq!(rv.latency.snapshot().count, 2);
@@ -454,7 +349,11 @@ mod tests {
             matches!(err, ExchangeError::Mismatch { step: 1, .. }),
             "{err}"
         );
-        assert!(err.to_string().contains("sample ids differ"), "{err}");
+        assert!(
+            err.to_string()
+                .contains(r#"sample ids differ at index 1: sup "b", unsup "c""#),
+            "{err}"
+        );
         assert_eq!(first.await.unwrap().unwrap_err(), err);
     }
 
@@ -464,7 +363,7 @@ mod tests {
         let rv2 = rv.clone();
         let mut nan = maps(2, &["a"], 2.0);
         let mut ls = nan.log_sigma.to_vec();
-        ls[4..6].copy_from_slice(&half::f16::NAN.to_le_bytes());
+        ls[4..6].copy_from_slice(&encode_f16(&[f32::NAN]));
         nan.log_sigma = ls.into();
         // A malformed first arrival is refused at once and leaves no slot behind.
         let err = rv
@@ -508,18 +407,47 @@ mod tests {
         let theirs = first.await.unwrap().unwrap_err();
         assert_eq!(theirs.to_string(), err.to_string());
 
+        // Short maps and non-positive depths are named as such.
         let mut short = maps(5, &["a"], 2.0);
         short.depth = short.depth.slice(2..);
-        assert!(short.check().unwrap_err().contains("bytes"));
-        assert!(maps(5, &["a"], 0.0)
-            .check()
-            .unwrap_err()
-            .contains("positive"));
-        let mut tall = maps(5, &["a"], 2.0);
-        tall.height = 3;
-        assert!(check_pair(&tall, &maps(5, &["a"], 2.0))
-            .unwrap_err()
-            .contains("shapes differ"));
+        let err = rv
+            .exchange(key(5), Branch::Sup, short, LONG)
+            .await
+            .unwrap_err();
+        assert!(err.to_string().contains("depth has 10 bytes"), "{err}");
+        let err = rv
+            .exchange(key(5), Branch::Sup, maps(5, &["a"], 0.0), LONG)
+            .await
+            .unwrap_err();
+        assert!(err.to_string().contains("positive"), "{err}");
+        let mut odd = maps(5, &["a"], 2.0);
+        odd.dtype = 9;
+        let err = rv
+            .exchange(key(5), Branch::Sup, odd, LONG)
+            .await
+            .unwrap_err();
+        assert!(err.to_string().contains("dtype 9"), "{err}");
+        assert_eq!(rv.waiting(), 0);
+
+        // Well-formed maps of another shape than the first arrival's fail the pair.
+        let rv2 = rv.clone();
+        let first = tokio::spawn(async move {
+            rv2.exchange(key(5), Branch::Sup, maps(5, &["a"], 2.0), LONG)
+                .await
+        });
+        while rv.waiting() == 0 {
+            tokio::task::yield_now().await;
+        }
+        let err = rv
+            .exchange(key(5), Branch::Unsup, sized(5, &["a"], 2.0, 3, 3), LONG)
+            .await
+            .unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("shapes differ: sup 1x2x3, unsup 1x3x3"),
+            "{err}"
+        );
+        assert_eq!(first.await.unwrap().unwrap_err(), err);
     }
 
     #[tokio::test]
@@ -611,7 +539,7 @@ mod tests {
             .exchange(key(7), Branch::Unsup, maps(7, &["a"], 2.0), LONG)
             .await
             .unwrap();
-        assert_eq!(f16_at(&got.peer.depth, 0), 3.0);
+        assert_eq!(depth0(&got.peer), 3.0);
         retry.await.unwrap().unwrap();
     }
 }

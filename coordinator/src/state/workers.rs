@@ -5,11 +5,12 @@ use crate::error::CoordError;
 use crate::state::events::Event;
 use crate::state::live::{Preview, Thumbnail};
 use crate::state::registry::{Assignment, LiveWorker};
-use crate::state::rendezvous::Maps;
 use crate::state::Coordinator;
 use crate::store::records::{
     now_ms, BranchProgress, EvalRecord, EvalSplit, JobState, MetricRecord, WorkerRecord,
 };
+use mdd_api::pb;
+use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::Branch;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -212,7 +213,7 @@ impl Coordinator {
         assignment_id: &str,
         m: StepMetrics,
         thumbnail_png: Option<bytes::Bytes>,
-        preview: Option<Maps>,
+        preview: Option<pb::Prediction>,
     ) -> Result<(), CoordError> {
         let mut reg = self.registry();
         let a = reg.current(job_id, assignment_id)?.clone();
@@ -241,7 +242,7 @@ impl Coordinator {
             );
         }
         if let Some(maps) = preview {
-            maps.check().map_err(|detail| {
+            let maps = CheckedPrediction::check(maps).map_err(|detail| {
                 CoordError::Invalid(format!("the preview of step {}: {detail}", m.step))
             })?;
             self.live.set_preview(
