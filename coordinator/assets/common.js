@@ -4,8 +4,6 @@
 const MDD = {
   BRANCH_COLOR: { sup: '#2563eb', unsup: '#ea580c' },
   BRANCHES: ['sup', 'unsup'],
-  DEPTH_METRICS: ['abs_rel', 'sq_rel', 'rmse', 'rmse_log', 'a1', 'a2', 'a3'],
-  UNCERTAINTY_METRICS: ['ause', 'aurg'],
 
   /** GET a JSON endpoint; a failure throws an Error carrying the server's message. */
   async api(path) {

@@ -103,11 +103,13 @@
   function renderVal() {
     const evals = [...state.evals.values()];
     const val = evals.filter((e) => e.split === 'val');
-    const metrics = [...MDD.DEPTH_METRICS, ...MDD.UNCERTAINTY_METRICS].filter((k) => evals.some((e) => e.metrics[k] !== undefined));
+    // The columns ([name, lower is better]) come with the job's detail; an evaluation that arrives before it is
+    // drawn when the detail loads.
+    const columns = (state.detail ? state.detail.metric_columns : []).filter(([k]) => evals.some((e) => e.metrics[k] !== undefined));
+    const metrics = columns.map(([k]) => k);
     const pts = { sup: [], unsup: [] };
     for (const e of val.sort((a, b) => a.step - b.step)) (pts[e.branch] || (pts[e.branch] = [])).push(e);
-    for (const k of metrics) {
-      const lower = !['a1', 'a2', 'a3', 'aurg'].includes(k);
+    for (const [k, lower] of columns) {
       chartIn('val', 'val-charts', k, `${k} ${lower ? '↓' : '↑'}`).setSeries(seriesOf(pts, (e) => e.metrics[k]));
     }
     const table = document.getElementById('val-table');

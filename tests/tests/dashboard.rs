@@ -325,6 +325,22 @@ fn check_api_at_the_end(cluster: &Cluster, id: &str, baseline: &str) {
     let evals = get_json(cluster, &format!("/api/jobs/{id}/evals"));
     // Validation at steps 0 and 16 and the test, per branch.
     assert_eq!(evals.as_array().unwrap().len(), 6, "{evals}");
+    // The job page's metric columns come from the API: the depth metrics first, one for every metric reported.
+    let columns: Vec<(&str, bool)> = job["metric_columns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c[0].as_str().unwrap(), c[1].as_bool().unwrap()))
+        .collect();
+    let names: Vec<&str> = columns.iter().map(|c| c.0).collect();
+    assert_eq!(names[..7], mdd_common::metrics::DEPTH_METRIC_NAMES, "{job}");
+    assert_eq!(columns[0], ("abs_rel", true));
+    assert_eq!(columns[4], ("a1", false));
+    for e in evals.as_array().unwrap() {
+        for k in e["metrics"].as_object().unwrap().keys() {
+            assert!(names.contains(&k.as_str()), "no column for {k}: {job}");
+        }
+    }
     let samples = get_json(cluster, &format!("/api/jobs/{id}/samples"));
     assert_eq!(samples["latest"]["step"], STEPS - 1);
     let gallery: Vec<u64> = samples["gallery"]

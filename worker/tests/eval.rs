@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use mdd_common::data::synthetic::writer::write_dataset;
 use mdd_common::data::SyntheticConfig;
 use mdd_common::evaluate_saved::evaluate_saved_files;
-use mdd_common::metrics::{EvalOptions, EvalSplit};
+use mdd_common::metrics::{EvalOptions, EvalSplit, DEPTH_METRIC_NAMES};
 use mdd_common::npy::{write_npy, write_npz, NpyArray, NpyData};
 use support::{text, tiny_checkpoint, worker, TempDir};
 
@@ -126,7 +126,7 @@ fn checkpoint_on_a_synthetic_test_list() {
     ]));
     assert_eq!(v["images"], 3, "{v}");
     assert_eq!(v["mode"], "checkpoint");
-    for key in ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"] {
+    for key in DEPTH_METRIC_NAMES {
         assert!(
             v["depth"][key].as_f64().is_some_and(f64::is_finite),
             "{key}: {v}"

@@ -11,6 +11,7 @@ use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_api::pb;
+use mdd_common::metrics::DEPTH_METRIC_NAMES;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -188,8 +189,6 @@ fn write_token_file(data_dir: &Path, token: &Token) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
-const SHOWN: [&str; 7] = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"];
-
 pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     let spec_toml = match &args.job {
         Some(p) => std::fs::read_to_string(p)
@@ -335,7 +334,7 @@ fn print_validation(vals: &BTreeMap<(&'static str, u64), BTreeMap<String, f64>>)
         return;
     }
     print!("{:<6}{:>7}", "branch", "step");
-    for k in SHOWN {
+    for k in DEPTH_METRIC_NAMES {
         print!("{k:>10}");
     }
     println!();
@@ -346,7 +345,7 @@ fn print_validation(vals: &BTreeMap<(&'static str, u64), BTreeMap<String, f64>>)
         };
         for ((_, step), m) in [first, last] {
             print!("{b:<6}{step:>7}");
-            for k in SHOWN {
+            for k in DEPTH_METRIC_NAMES {
                 print!("{:>10.4}", m.get(k).copied().unwrap_or(f64::NAN));
             }
             println!();

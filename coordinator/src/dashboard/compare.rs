@@ -5,22 +5,20 @@
 
 use crate::store::records::{EvalRecord, EvalSplit, JobRecord};
 use crate::sweep::spec::{summarise, MemberResult, SummaryLine};
+use mdd_common::metrics::{DEPTH_METRIC_LOWER_IS_BETTER, DEPTH_METRIC_NAMES};
 use mdd_common::spec::Branch;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-/// The columns, in order, and whether lower is better.
-pub const COLUMNS: [(&str, bool); 9] = [
-    ("abs_rel", true),
-    ("sq_rel", true),
-    ("rmse", true),
-    ("rmse_log", true),
-    ("a1", false),
-    ("a2", false),
-    ("a3", false),
-    ("ause", true),
-    ("aurg", false),
-];
+/// The metric columns, in order, and whether lower is better: the depth metrics, then the uncertainty's
+/// AUSE and AURG. The pages take them from the JSON API.
+pub fn columns() -> Vec<(&'static str, bool)> {
+    DEPTH_METRIC_NAMES
+        .into_iter()
+        .zip(DEPTH_METRIC_LOWER_IS_BETTER)
+        .chain([("ause", true), ("aurg", false)])
+        .collect()
+}
 
 /// Which branch's metrics a row shows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -141,7 +139,8 @@ fn row_of(job: &JobRecord, choice: BranchChoice) -> CompareRow {
 /// One row per job, in the order given, with the best of each column marked (every row that ties it).
 pub fn compare(jobs: &[JobRecord], choice: BranchChoice) -> Comparison {
     let mut rows: Vec<CompareRow> = jobs.iter().map(|j| row_of(j, choice)).collect();
-    for (name, lower_better) in COLUMNS {
+    let columns = columns();
+    for &(name, lower_better) in &columns {
         let values = rows.iter().filter_map(|r| r.metrics.get(name).copied());
         let best = if lower_better {
             values.reduce(f64::min)
@@ -157,7 +156,7 @@ pub fn compare(jobs: &[JobRecord], choice: BranchChoice) -> Comparison {
         }
     }
     Comparison {
-        columns: COLUMNS.to_vec(),
+        columns,
         rows,
         summary: None,
         sweeps: Vec::new(),
@@ -201,6 +200,17 @@ mod tests {
             test: PerBranch::default(),
             sweep: None,
         }
+    }
+
+    #[test]
+    fn the_columns_are_the_depth_metrics_then_the_uncertainty_ones() {
+        let c = columns();
+        let names: Vec<&str> = c.iter().map(|(n, _)| *n).collect();
+        assert_eq!(names[..7], DEPTH_METRIC_NAMES);
+        assert_eq!(names[7..], ["ause", "aurg"]);
+        assert_eq!(c[3], ("rmse_log", true));
+        assert_eq!(c[6], ("a3", false));
+        assert_eq!(c[8], ("aurg", false));
     }
 
     #[test]

@@ -63,6 +63,8 @@ pub struct JobDetail {
     pub checkpoints: Vec<CheckpointRecord>,
     /// Step of the newest complete checkpoint pair (where a resume starts).
     pub latest_pair_step: Option<u64>,
+    /// The evaluation metrics the page shows, in order, and whether lower is better (`[name, lower]`).
+    pub metric_columns: Vec<(&'static str, bool)>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -223,6 +225,7 @@ pub fn job_detail(
         runs: view.record.runs.clone(),
         checkpoints: view.checkpoints,
         latest_pair_step: view.latest_pair.map(|p| p.step),
+        metric_columns: super::compare::columns(),
     })
 }
 

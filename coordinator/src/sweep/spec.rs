@@ -22,6 +22,7 @@
 //! too). Every expanded job is parsed and validated as a job spec before any is stored, so a bad row refuses
 //! the whole sweep, naming the row and the field.
 
+use mdd_common::metrics::{DEPTH_METRIC_LOWER_IS_BETTER, DEPTH_METRIC_NAMES};
 use mdd_common::spec::{name_the_field, JobSpec, SpecError, MAX_SPEC_BYTES};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -331,17 +332,13 @@ pub struct SummaryLine {
     pub best: Vec<String>,
 }
 
-/// The metric columns of a summary, in order, and whether lower is better.
-pub const SUMMARY_COLUMNS: [(&str, bool); 8] = [
-    ("abs_rel", true),
-    ("sq_rel", true),
-    ("rmse", true),
-    ("rmse_log", true),
-    ("a1", false),
-    ("a2", false),
-    ("a3", false),
-    ("ause", true),
-];
+/// The metric columns of a summary, in order, and whether lower is better: the depth metrics, then AUSE.
+pub fn summary_columns() -> impl Iterator<Item = (&'static str, bool)> {
+    DEPTH_METRIC_NAMES
+        .into_iter()
+        .zip(DEPTH_METRIC_LOWER_IS_BETTER)
+        .chain([("ause", true)])
+}
 
 /// Group results by (row, branch) in the order of `rows` (sup before unsup), with mean ± sd per metric and
 /// the best mean of each column marked.
@@ -379,7 +376,7 @@ pub fn summarise(rows: &[String], results: &[MemberResult]) -> Vec<SummaryLine> 
             });
         }
     }
-    for (col, lower) in SUMMARY_COLUMNS {
+    for (col, lower) in summary_columns() {
         let best = lines
             .iter()
             .filter_map(|l| l.stats.get(col).map(|s| s.mean))
@@ -398,17 +395,17 @@ pub fn summarise(rows: &[String], results: &[MemberResult]) -> Vec<SummaryLine> 
 /// A summary as a Markdown table: `mean ± sd` per cell, the best mean of each column in bold.
 pub fn summary_markdown(lines: &[SummaryLine]) -> String {
     let mut out = String::from("| row | branch | seeds |");
-    for (c, lower) in SUMMARY_COLUMNS {
+    for (c, lower) in summary_columns() {
         out.push_str(&format!(" {c} {} |", if lower { "↓" } else { "↑" }));
     }
     out.push_str("\n|---|---|---|");
-    for _ in SUMMARY_COLUMNS {
+    for _ in summary_columns() {
         out.push_str("---|");
     }
     out.push('\n');
     for l in lines {
         out.push_str(&format!("| {} | {} | {} |", l.row, l.branch, l.seeds.len()));
-        for (c, _) in SUMMARY_COLUMNS {
+        for (c, _) in summary_columns() {
             let cell = match l.stats.get(c) {
                 Some(s) => {
                     let digits = if matches!(c, "sq_rel" | "rmse") { 3 } else { 4 };
