@@ -3,6 +3,7 @@
 //! length or dtype, or with non-finite values; checkpoint uploads for another job or with a wrong checksum.
 //! Each is refused with a message naming what is wrong, and none changes the stored state.
 
+use mdd_api::codec::encode_f16;
 use mdd_api::pb;
 use mdd_api::pb::worker_service_client::WorkerServiceClient;
 use mdd_e2e::{test_token, Cluster};
@@ -64,10 +65,7 @@ async fn assigned(c: &mut Client, id: String) -> pb::Assignment {
 }
 
 fn maps(step: u64, b: u32, h: u32, w: u32, value: f32) -> pb::Prediction {
-    let n = (b * h * w) as usize;
-    let bytes: Vec<u8> = (0..n)
-        .flat_map(|_| half::f16::from_f32(value).to_le_bytes())
-        .collect();
+    let bytes = encode_f16(&vec![value; (b * h * w) as usize]);
     pb::Prediction {
         step,
         sample_ids: (0..b).map(|i| format!("s {i} l")).collect(),
@@ -75,8 +73,8 @@ fn maps(step: u64, b: u32, h: u32, w: u32, value: f32) -> pb::Prediction {
         height: h,
         width: w,
         dtype: pb::Dtype::F16 as i32,
-        depth: bytes.clone().into(),
-        log_sigma: bytes.into(),
+        depth: bytes.clone(),
+        log_sigma: bytes,
     }
 }
 

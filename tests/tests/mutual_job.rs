@@ -2,6 +2,7 @@
 //! gRPC, trained to the end.
 
 use candle_core::Device;
+use mdd_api::conversions::branch_field;
 use mdd_api::pb;
 use mdd_common::spec::{Branch, JobSpec};
 use mdd_common::train::BranchTrainer;
@@ -10,21 +11,6 @@ use sha2::{Digest, Sha256};
 use std::time::Duration;
 
 const STEPS: u64 = 8;
-
-fn branch_of(v: i32) -> Branch {
-    match pb::Branch::try_from(v) {
-        Ok(pb::Branch::Sup) => Branch::Sup,
-        Ok(pb::Branch::Unsup) => Branch::Unsup,
-        other => panic!("not a branch: {other:?}"),
-    }
-}
-
-fn pb_branch(b: Branch) -> pb::Branch {
-    match b {
-        Branch::Sup => pb::Branch::Sup,
-        Branch::Unsup => pb::Branch::Unsup,
-    }
-}
 
 #[test]
 fn a_mutual_job_trains_both_branches_through_the_coordinator() {
@@ -49,7 +35,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
         let totals: Vec<f64> = history
             .metrics
             .iter()
-            .filter(|m| branch_of(m.branch) == b)
+            .filter(|m| branch_field(m.branch, "branch").unwrap() == b)
             .map(|m| m.losses.get("total").copied().expect("a total loss"))
             .collect();
         assert_eq!(totals.len() as u64, STEPS, "{b}: {totals:?}");
@@ -60,7 +46,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
             history
                 .metrics
                 .iter()
-                .filter(|m| branch_of(m.branch) == b)
+                .filter(|m| branch_field(m.branch, "branch").unwrap() == b)
                 .all(|m| m.exchange_ms > 0.0),
             "{b}: a step without an exchange"
         );
@@ -69,7 +55,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     // Validation (and test) metrics were reported for both branches.
     assert_eq!(status.branches.len(), 2);
     for bs in &status.branches {
-        let b = branch_of(bs.branch);
+        let b = branch_field(bs.branch, "branch").unwrap();
         assert!(bs.finished, "{b}");
         for e in [bs.last_val.as_ref(), bs.test.as_ref()] {
             let e = e.unwrap_or_else(|| panic!("{b}: no evaluation"));
@@ -85,10 +71,8 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     assert_eq!(pair.step, STEPS);
     assert_eq!(pair.checkpoints.len(), 2);
     for ck in &pair.checkpoints {
-        let b = branch_of(ck.branch);
-        let (info, bytes) = cluster
-            .download(&id, pb_branch(b), Some(pair.step))
-            .unwrap();
+        let b = branch_field(ck.branch, "branch").unwrap();
+        let (info, bytes) = cluster.download(&id, b.into(), Some(pair.step)).unwrap();
         assert_eq!(info.sha256, ck.sha256);
         assert_eq!(hex::encode(Sha256::digest(&bytes)), ck.sha256, "{b}");
         assert_eq!(bytes.len() as u64, ck.size_bytes);
