@@ -233,8 +233,13 @@ impl Browser {
     ) -> anyhow::Result<()> {
         let start = Instant::now();
         loop {
-            if self.eval(condition)? == Value::Bool(true) {
-                return Ok(());
+            match self.eval(condition) {
+                Ok(Value::Bool(true)) => return Ok(()),
+                Ok(_) => {}
+                // A click that navigates (a link, a button) replaces the page under an evaluation in flight;
+                // the condition is then asked of the next page.
+                Err(e) if is_navigation(&e) => {}
+                Err(e) => return Err(e),
             }
             if start.elapsed() > timeout {
                 bail!("timed out after {timeout:?} waiting for {what} (`{condition}`)");
@@ -281,4 +286,12 @@ impl Browser {
         std::fs::write(path, &png).with_context(|| format!("writing {}", path.display()))?;
         Ok(png)
     }
+}
+
+/// The errors of an evaluation whose page navigated away while it ran.
+fn is_navigation(e: &anyhow::Error) -> bool {
+    let msg = e.to_string();
+    msg.contains("Inspected target navigated or closed")
+        || msg.contains("Cannot find context with specified id")
+        || msg.contains("Execution context was destroyed")
 }
