@@ -180,7 +180,7 @@ pub fn wait_for<T>(
             return Ok(v);
         }
         if start.elapsed() > timeout {
-            bail!("timed out after {:?} waiting for {what}", timeout);
+            bail!("timed out after {timeout:?} waiting for {what}");
         }
         std::thread::sleep(Duration::from_millis(100));
     }

@@ -112,7 +112,7 @@ fn png_size(png: &[u8]) -> (u32, u32) {
 }
 
 /// Pixels of each chart's canvas in each branch's line colour.
-const CHART_INK: &str = r#"(() => {
+const CHART_INK: &str = r"(() => {
   const rgb = (h) => [1, 3, 5].map((i) => parseInt(h.slice(i, i + 2), 16));
   const colours = { sup: rgb(MDD.BRANCH_COLOR.sup), unsup: rgb(MDD.BRANCH_COLOR.unsup) };
   const out = {};
@@ -127,10 +127,10 @@ const CHART_INK: &str = r#"(() => {
     out[c.dataset.chart] = ink;
   }
   return out;
-})()"#;
+})()";
 
 /// Each picture of the latest row: loaded, natural size, number of distinct colours.
-const LATEST_IMAGES: &str = r#"[...document.querySelectorAll('#latest img[data-kind]')].map((i) => {
+const LATEST_IMAGES: &str = r"[...document.querySelectorAll('#latest img[data-kind]')].map((i) => {
   const r = { kind: i.dataset.kind, complete: i.complete, width: i.naturalWidth, height: i.naturalHeight, colours: 0, shown: i.clientWidth };
   if (!i.complete || i.naturalWidth === 0) return r;
   const c = document.createElement('canvas');
@@ -142,7 +142,7 @@ const LATEST_IMAGES: &str = r#"[...document.querySelectorAll('#latest img[data-k
   for (let k = 0; k < d.length; k += 4) seen.add((d[k] << 16) | (d[k + 1] << 8) | d[k + 2]);
   r.colours = seen.size;
   return r;
-})"#;
+})";
 
 const ROW_LOADED: &str = "window.mddDashboard && mddDashboard.loaded && mddDashboard.metricPoints > 0 \
     && document.querySelectorAll('#latest img[data-kind]').length === 5 \

@@ -259,20 +259,18 @@ pub async fn watch(url: &str, job_id: &str) -> anyhow::Result<()> {
     let mut last_state = -1;
     while let Some(ev) = events.next().await {
         match ev.map_err(|s| refused("watch", s))?.event {
-            Some(pb::job_event::Event::Status(s)) => {
-                if s.state != last_state {
-                    println!(
-                        "{} {}{}",
-                        s.job_id,
-                        state_name(s.state),
-                        if s.message.is_empty() {
-                            String::new()
-                        } else {
-                            format!(": {}", s.message)
-                        }
-                    );
-                    last_state = s.state;
-                }
+            Some(pb::job_event::Event::Status(s)) if s.state != last_state => {
+                println!(
+                    "{} {}{}",
+                    s.job_id,
+                    state_name(s.state),
+                    if s.message.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", s.message)
+                    }
+                );
+                last_state = s.state;
             }
             Some(pb::job_event::Event::Metrics(m)) => {
                 let total = m.losses.get("total").copied().unwrap_or(f64::NAN);
@@ -301,7 +299,7 @@ pub async fn watch(url: &str, job_id: &str) -> anyhow::Result<()> {
                     k.size_bytes
                 );
             }
-            None => {}
+            Some(pb::job_event::Event::Status(_)) | None => {}
         }
     }
     if last_state != pb::JobState::Succeeded as i32 {

@@ -3,7 +3,7 @@
 
 use sha2::{Digest, Sha256};
 use std::fs::{self, File};
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::{Component, Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -139,10 +139,7 @@ impl BlobStore {
     /// Read blob `name` and check it against the checksum recorded when it was written.
     pub fn read(&self, name: &str, expected_sha256: &str) -> Result<Vec<u8>, BlobError> {
         let path = self.path_of(name)?;
-        let mut bytes = Vec::new();
-        File::open(&path)
-            .and_then(|mut f| f.read_to_end(&mut bytes))
-            .map_err(io(&path, "read"))?;
+        let bytes = fs::read(&path).map_err(io(&path, "read"))?;
         let actual = hex::encode(Sha256::digest(&bytes));
         if actual != expected_sha256 {
             return Err(BlobError::Checksum {
