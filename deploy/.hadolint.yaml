@@ -1,4 +1,4 @@
-# hadolint settings for deploy/Dockerfile and deploy/Dockerfile.cuda (used by tests/deploy_manifests.rs).
+# hadolint settings for deploy/Dockerfile and deploy/Dockerfile.cuda (used by tests/tests/deploy_images.rs).
 # Every finding at style level or above fails the check; each rule ignored below says why.
 failure-threshold: style
 ignored:

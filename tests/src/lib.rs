@@ -5,6 +5,7 @@
 //! `cargo build --workspace --bins`.
 
 pub mod cdp;
+pub mod deploy;
 
 use anyhow::{bail, Context};
 use mdd_api::auth::{with_token, AuthChannel, Token, TOKEN_ENV, TOKEN_FILE_ENV};
