@@ -29,7 +29,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 CONFIGS = [
-    # name, width, height, batch, encoder width, decoder width (as worker/src/cmd_bench.rs)
+    # name, width, height, batch, encoder width, decoder width (as worker/src/commands/bench.rs)
     ("full", 640, 192, 4, 1.0, 1.0),
     ("full-b1", 640, 192, 1, 1.0, 1.0),
     ("small", 192, 64, 4, 0.5, 0.5),
@@ -40,7 +40,7 @@ MU_S, FILTER_M, MU_U, ALPHA, LAMBDA_SMOOTH, PE_FLOOR = 3.0, 10.0, 0.03, 0.85, 1e
 
 
 def ch(c, width):
-    """scaled_channels of common/src/model/mod.rs (round half away from zero, at least 4)."""
+    """mdd_common::model::scaled_channels (round half away from zero, at least 4)."""
     return max(4, int(math.floor(c * width + 0.5)))
 
 

@@ -1,5 +1,5 @@
 //! Camera geometry of the photometric loss: disparity to depth, intrinsics, back-projection, projection,
-//! the axis-angle map and the rig's stereo transform. Matches Monodepth2's `layers.py` (reference §1.1),
+//! the axis-angle map and the rig's stereo transform. Matches Monodepth2's `layers.py`,
 //! with coordinates in pixels (u = column, v = row) so that the sampler samples at the projected pixel.
 
 use candle_core::{DType, Device, Result, Tensor, D};

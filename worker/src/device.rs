@@ -15,7 +15,7 @@ pub fn open_device(name: &str) -> anyhow::Result<Device> {
     };
     if !cfg!(feature = "cuda") {
         anyhow::bail!(
-            "--device {name}: this worker was built without CUDA; rebuild with `cargo build --release -p mdd-worker --features cuda` (see README, Performance)"
+            "--device {name}: this worker was built without CUDA; rebuild with `cargo build --release -p mdd-worker --features cuda` (see bench/README.md, GPU build)"
         );
     }
     Device::new_cuda(ordinal).with_context(|| format!("opening CUDA device {ordinal}"))

@@ -1,4 +1,4 @@
-//! The method's loss terms, each a function of tensors (reference/monodepth2.md §0 and §1).
+//! The method's loss terms, each a function of tensors.
 
 pub mod distill;
 pub mod photometric;

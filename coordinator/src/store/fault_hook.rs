@@ -4,7 +4,7 @@
 //! `MDD_FAULT_ABORT_IN_BLOB_WRITE=<n>`: the coordinator `std::process::abort()`s in the middle of writing the
 //! n-th checkpoint blob it receives (counted from 1 since this process started), after part of the bytes have
 //! reached the blob's temp file, as a power cut or SIGKILL at that moment would leave it
-//! (`tests/faults.rs`).
+//! (`tests/tests/faults.rs`).
 
 /// Environment variable of the blob-write crash hook.
 pub const ABORT_IN_BLOB_WRITE_ENV: &str = "MDD_FAULT_ABORT_IN_BLOB_WRITE";
