@@ -382,6 +382,13 @@ fn kustomize_renders_both_variants_and_the_gpu_switch_only_touches_the_workers()
                 name_of(doc)
             );
             assert!(!seq_of(&pod["tolerations"], "tolerations").is_empty());
+            let args = strings(&c["args"], "args");
+            assert_eq!(
+                flag_value(&args, "--device"),
+                Some("cuda"),
+                "{}: the GPU worker trains on the GPU",
+                name_of(doc)
+            );
         } else {
             assert!(
                 image.starts_with("mdd-depth:"),

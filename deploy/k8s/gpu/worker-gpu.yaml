@@ -20,3 +20,10 @@
     - key: nvidia.com/gpu
       operator: Exists
       effect: NoSchedule
+# The worker trains on the CPU unless told otherwise.
+- op: add
+  path: /spec/template/spec/containers/0/args/-
+  value: --device
+- op: add
+  path: /spec/template/spec/containers/0/args/-
+  value: cuda
