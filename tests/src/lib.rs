@@ -5,6 +5,7 @@
 //! `cargo build --workspace --bins`.
 
 pub mod cdp;
+pub mod deploy;
 
 use anyhow::{bail, Context};
 use mdd_api::auth::{with_token, AuthChannel, Token, TOKEN_ENV, TOKEN_FILE_ENV};
@@ -180,7 +181,7 @@ pub fn wait_for<T>(
             return Ok(v);
         }
         if start.elapsed() > timeout {
-            bail!("timed out after {:?} waiting for {what}", timeout);
+            bail!("timed out after {timeout:?} waiting for {what}");
         }
         std::thread::sleep(Duration::from_millis(100));
     }

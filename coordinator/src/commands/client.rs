@@ -262,7 +262,6 @@ pub async fn watch(url: &str, job_id: &str) -> anyhow::Result<()> {
                 );
                 last_state = s.state;
             }
-            Some(pb::job_event::Event::Status(_)) => {}
             Some(pb::job_event::Event::Metrics(m)) => {
                 let total = m.losses.get("total").copied().unwrap_or(f64::NAN);
                 println!(
@@ -290,7 +289,7 @@ pub async fn watch(url: &str, job_id: &str) -> anyhow::Result<()> {
                     k.size_bytes
                 );
             }
-            None => {}
+            Some(pb::job_event::Event::Status(_)) | None => {}
         }
     }
     if last_state != pb::JobState::Succeeded as i32 {
