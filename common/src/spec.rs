@@ -104,19 +104,7 @@ pub enum UnsupMode {
     MS,
 }
 
-/// How the distillation term weights the teacher's depth (the paper's Table 3).
-#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum DistillVariant {
-    /// Uncertainty weighting: Σ|D_s − D_t|/σ_t / Σ 1/σ_t (the paper's method).
-    Uw,
-    /// Uncertainty thresholding: mean |D_s − D_t| over pixels with σ_t < τ.
-    Ut,
-    /// Both: weighted by 1/σ_t over pixels with σ_t < τ.
-    Uwt,
-    /// Plain mean |D_s − D_t|.
-    Plain,
-}
+pub use crate::losses::DistillVariant;
 
 /// Where the training data comes from.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]

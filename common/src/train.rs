@@ -20,7 +20,7 @@ use crate::geometry::{
 use crate::init::SeededVarMap;
 use crate::losses::{
     distillation, edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1,
-    supervised_nll, uncertainty_weighted,
+    supervised_nll, uncertainty_weighted, DistillParams,
 };
 use crate::metrics::{DepthMetrics, EvalOptions, EvalSplit};
 use crate::model::{DepthNet, DepthNetConfig, PoseNet};
@@ -326,6 +326,10 @@ impl BranchTrainer {
         terms: &mut BTreeMap<String, Tensor>,
     ) -> Result<Tensor, TrainError> {
         let l = &self.spec.loss;
+        let distill = DistillParams {
+            variant: l.distill_variant,
+            tau: l.tau,
+        };
         let gt = batch
             .sparse
             .as_ref()
@@ -346,7 +350,7 @@ impl BranchTrainer {
                 filt.push(f);
             }
             if let Some((td, ts)) = teacher {
-                dist.push(distillation(depth, td, ts, l.distill_variant, l.tau)?);
+                dist.push(distillation(depth, td, ts, distill)?);
             }
         }
         // Diagnostic (no gradient): mean |D − D_GT| over labelled pixels at full resolution, in metres.
@@ -378,6 +382,10 @@ impl BranchTrainer {
         terms: &mut BTreeMap<String, Tensor>,
     ) -> Result<Tensor, TrainError> {
         let l = &self.spec.loss;
+        let distill = DistillParams {
+            variant: l.distill_variant,
+            tau: l.tau,
+        };
         let target = &batch.color[&FrameId::Cur];
         // Source views and their transforms from the target camera.
         let mut sources: Vec<(FrameId, Tensor)> = Vec::new();
@@ -462,7 +470,7 @@ impl BranchTrainer {
                 l1.push(supervised_l1(depth, gt)?);
             }
             if let Some((td, ts)) = teacher {
-                dist.push(distillation(depth, td, ts, l.distill_variant, l.tau)?);
+                dist.push(distillation(depth, td, ts, distill)?);
             }
         }
         let mean = |v: &[Tensor]| -> Result<Tensor, TrainError> {

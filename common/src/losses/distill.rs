@@ -13,17 +13,38 @@
 //! but the least confident tail, as thresholded stereo confidences do).
 
 use candle_core::{DType, Result, Tensor};
+use serde::{Deserialize, Serialize};
 
-use crate::spec::DistillVariant;
+/// How the distillation term weights the teacher's depth (the paper's Table 3).
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DistillVariant {
+    /// Uncertainty weighting: Σ|D_s − D_t|/σ_t / Σ 1/σ_t (the paper's method).
+    Uw,
+    /// Uncertainty thresholding: mean |D_s − D_t| over pixels with σ_t < τ.
+    Ut,
+    /// Both: weighted by 1/σ_t over pixels with σ_t < τ.
+    Uwt,
+    /// Plain mean |D_s − D_t|.
+    Plain,
+}
+
+/// The distillation term's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DistillParams {
+    pub variant: DistillVariant,
+    /// The confidence threshold of the thresholded variants.
+    pub tau: f64,
+}
 
 /// `student`, `teacher`, `teacher_log_sigma`: [B, 1, H, W]; the student is the full-resolution upsampled depth.
 pub fn distillation(
     student: &Tensor,
     teacher: &Tensor,
     teacher_log_sigma: &Tensor,
-    variant: DistillVariant,
-    tau: f64,
+    params: DistillParams,
 ) -> Result<Tensor> {
+    let DistillParams { variant, tau } = params;
     let teacher = teacher.detach();
     let s = teacher_log_sigma.detach();
     let diff = (student - &teacher)?.abs()?;
@@ -72,6 +93,10 @@ mod tests {
     use crate::gradcheck::check_gradient;
     use candle_core::{Device, Var};
 
+    fn params(variant: DistillVariant) -> DistillParams {
+        DistillParams { variant, tau: 0.1 }
+    }
+
     fn setup() -> (Tensor, Tensor, Tensor) {
         let dev = Device::Cpu;
         let l2 = 2f64.ln();
@@ -86,7 +111,7 @@ mod tests {
     fn hand_computed_values() {
         let (s, t, ls) = setup();
         let v = |var| {
-            distillation(&s, &t, &ls, var, 0.1)
+            distillation(&s, &t, &ls, params(var))
                 .unwrap()
                 .to_scalar::<f64>()
                 .unwrap()
@@ -110,8 +135,7 @@ mod tests {
             sv.as_tensor(),
             tv.as_tensor(),
             lv.as_tensor(),
-            DistillVariant::Uw,
-            0.1,
+            params(DistillVariant::Uw),
         )
         .unwrap()
         .backward()
@@ -132,8 +156,8 @@ mod tests {
             DistillVariant::Plain,
         ] {
             let rep = check_gradient(
-                |xs| distillation(&xs[0], &t, &ls, var, 0.1),
-                &[s.clone()],
+                |xs| distillation(&xs[0], &t, &ls, params(var)),
+                std::slice::from_ref(&s),
                 1e-6,
                 1e-6,
             )

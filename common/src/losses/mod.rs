@@ -1,4 +1,5 @@
-//! The method's loss terms, each a function of tensors (reference/monodepth2.md §0 and §1).
+//! The method's loss terms, each a function of tensors and its own small parameter types: the job spec
+//! depends on the losses, never the other way.
 
 pub mod distill;
 pub mod photometric;
@@ -7,7 +8,7 @@ pub mod ssim;
 pub mod supervised;
 pub mod unsupervised;
 
-pub use distill::distillation;
+pub use distill::{distillation, DistillParams, DistillVariant};
 pub use photometric::{min_reprojection, photometric_error, photometric_error_composite};
 pub use smoothness::edge_aware_smoothness;
 pub use ssim::ssim_term;
