@@ -1,6 +1,7 @@
 //! Evaluating a depth network over a dataset: Monodepth2's protocol on every sample with ground truth, the
 //! mean of the seven depth metrics over images, and the mean AUSE/AURG of the predicted σ = exp(log σ).
-//! `worker eval --checkpoint` and the trainer's periodic validation both call [`evaluate_model`].
+//! `worker eval --checkpoint` and the trainer's periodic validation both call [`evaluate_model`], with the
+//! protocol of the branch ([`eval_options_for`]); [`evaluate_branch`] is the trainer's form of it.
 //!
 //! Per sample, the current frame (at the network's size) goes through the network in eval mode; the finest
 //! sigmoid disparity becomes Monodepth2's scaled disparity (`disp_to_depth` with the job's depth range), which
@@ -17,11 +18,12 @@ use crate::geometry::disp_to_depth;
 use crate::metrics::protocol::{ratio_stats, RatioStats};
 use crate::metrics::{
     compute_aucs, compute_errors, flip_horizontal, post_process_disparity, prepare_image,
-    resize_inter_linear, DepthMetrics, DepthMetricsMean, EvalOptions, MapView, MetricsError,
-    UncertaintyMetrics, UncertaintyMetricsMean,
+    resize_inter_linear, DepthMetrics, DepthMetricsMean, EvalOptions, EvalSplit, MapView,
+    MetricsError, UncertaintyMetrics, UncertaintyMetricsMean,
 };
 use crate::model::DepthNet;
-use crate::spec::JobSpec;
+use crate::spec::{Branch, DataSource, JobKind, JobSpec, UnsupMode};
+use crate::train::Role;
 
 /// What can go wrong evaluating a network over a dataset.
 #[derive(Debug, thiserror::Error)]
@@ -243,4 +245,53 @@ pub fn evaluate_model_with_progress(
         "evaluated"
     );
     Ok(summary)
+}
+
+/// The mean depth metrics and uncertainty AUSE/AURG (abs_rel) of a branch over a list.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub metrics: DepthMetrics,
+    pub ause: Option<f64>,
+    pub aurg: Option<f64>,
+    pub images: usize,
+    /// Whether per-image median scaling was applied (mono-only models have no metric scale).
+    pub median_scaling: bool,
+}
+
+/// How a branch's depth is evaluated: metric (no scaling) unless it was trained on monocular video alone
+/// without LiDAR, which leaves its scale free (Monodepth2's median scaling then applies).
+pub fn eval_options_for(spec: &JobSpec, branch: Branch) -> EvalOptions {
+    let split = match spec.dataset.source {
+        DataSource::Synthetic => EvalSplit::Other,
+        DataSource::Kitti => EvalSplit::Eigen,
+    };
+    let role = Role::of(spec.kind, branch);
+    let scale_free =
+        role == Role::Unsup && spec.loss.unsup_mode == UnsupMode::M && spec.kind != JobKind::Mutual;
+    if scale_free {
+        EvalOptions::mono(split)
+    } else {
+        EvalOptions::metric(split)
+    }
+}
+
+/// The trainer's validation and test evaluation: [`evaluate_model`] with the branch's protocol
+/// ([`eval_options_for`]), without post-processing.
+pub fn evaluate_branch(
+    net: &DepthNet,
+    spec: &JobSpec,
+    branch: Branch,
+    dev: &Device,
+    data: &dyn Dataset,
+    limit: usize,
+) -> Result<EvalReport, EvalError> {
+    let opts = eval_options_for(spec, branch);
+    let summary = evaluate_model(net, spec, dev, data, limit, &opts, false)?;
+    Ok(EvalReport {
+        metrics: summary.depth,
+        ause: Some(summary.uncertainty.abs_rel.ause),
+        aurg: Some(summary.uncertainty.abs_rel.aurg),
+        images: summary.images,
+        median_scaling: opts.median_scaling,
+    })
 }

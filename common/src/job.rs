@@ -32,7 +32,7 @@ pub fn synthetic_config(spec: &JobSpec) -> SyntheticConfig {
 pub fn train_data_config(spec: &JobSpec, branch: Branch) -> DataConfig {
     let mut c = DataConfig::new(spec.dataset.width, spec.dataset.height);
     c.frames = frames_for(spec, branch);
-    c.sparse_source = if matches!(Role::of(spec.kind, branch), Role::Sup | Role::Combined) {
+    c.sparse_source = if Role::of(spec.kind, branch).uses_lidar() {
         match spec.dataset.sparse {
             SparseKind::Velodyne => SparseSource::Velodyne,
             SparseKind::Annotated => SparseSource::Annotated,

@@ -1,4 +1,5 @@
-//! Depth and uncertainty for a user's own image, at the image's own resolution (`worker predict`).
+//! Depth and uncertainty for a user's own image, at the image's own resolution (`worker predict`), from a
+//! branch's depth network rebuilt from its checkpoint alone ([`LoadedModel`]).
 //!
 //! The image (any size; RGB, RGBA or grey; PNG or JPEG) is resized to the network's input size with the
 //! antialiased Lanczos-3 filter the data pipeline trains with ([`resize_image`]), goes through the network in
@@ -16,15 +17,51 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 
+use crate::checkpoint::{self, CheckpointError};
 use crate::data::image_io::depth_png_bytes;
 use crate::data::resize::resize_image;
 use crate::data::{DepthMap, Rgb8};
 use crate::geometry::disp_to_depth_value;
+use crate::init::SeededVarMap;
 use crate::metrics::{resize_inter_linear, MapView, MetricsError};
 use crate::model::DepthNet;
 use crate::npy::{to_npy_bytes, NpyArray, NpyData};
-use crate::spec::JobSpec;
+use crate::spec::{Branch, JobSpec};
+use crate::train::{build_networks, load_model_vars, TrainError, DTYPE};
 use crate::viz::{depth_to_png, log_sigma_to_png, VizError};
+
+/// A depth network rebuilt from a checkpoint alone (eval, predict, export).
+pub struct LoadedModel {
+    pub spec: JobSpec,
+    pub branch: Branch,
+    pub net: DepthNet,
+    pub device: Device,
+    pub next_step: u64,
+}
+
+impl LoadedModel {
+    /// The checkpoint's embedded spec and branch, and its weights in the networks that branch trains (the
+    /// pose network too, when it has one, so that the checkpoint's parameter set matches exactly).
+    pub fn from_checkpoint(bytes: &[u8], device: &Device) -> Result<LoadedModel, TrainError> {
+        let ck = checkpoint::decode(bytes)?;
+        let spec = JobSpec::from_toml(ck.meta("spec")?)
+            .map_err(|e| CheckpointError::Corrupt(format!("embedded job spec: {e}")))?;
+        let branch: Branch = ck
+            .meta("branch")?
+            .parse()
+            .map_err(CheckpointError::Corrupt)?;
+        let vars = SeededVarMap::new(0);
+        let (net, _pose) = build_networks(&spec, branch, vars.var_builder(DTYPE, device))?;
+        load_model_vars(&vars, &ck)?;
+        Ok(LoadedModel {
+            next_step: ck.meta_u64("next_step")?,
+            spec,
+            branch,
+            net,
+            device: device.clone(),
+        })
+    }
+}
 
 /// What can go wrong predicting for one image.
 #[derive(Debug, thiserror::Error)]
@@ -129,7 +166,7 @@ pub fn predict_image(
     net_w: usize,
     net_h: usize,
 ) -> Result<Prediction, PredictError> {
-    if net_w == 0 || net_h == 0 || net_w % 32 != 0 || net_h % 32 != 0 {
+    if net_w == 0 || net_h == 0 || !net_w.is_multiple_of(32) || !net_h.is_multiple_of(32) {
         return Err(PredictError::NetworkSize {
             width: net_w,
             height: net_h,

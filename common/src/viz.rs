@@ -1,4 +1,4 @@
-//! Colourised depth and uncertainty images.
+//! Colourised depth and uncertainty images, and the input thumbnail a worker sends with its metrics.
 //!
 //! Depth follows Monodepth2's visualisation (`test_simple.py`): colour the *disparity* with magma,
 //! normalised between its minimum and its 95th percentile (`numpy.percentile(disp, 95)`), so that
@@ -6,12 +6,14 @@
 //! hot between its minimum and maximum per image, as mono-uncertainty normalises its maps min–max.
 
 mod colormap;
+mod thumbnail;
 
 use std::io::Cursor;
 
 use image::{ImageFormat, Rgb, RgbImage};
 
 pub use colormap::Colormap;
+pub use thumbnail::thumbnail_png;
 
 use crate::metrics::quantile::percentile;
 

@@ -16,12 +16,12 @@ use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use mdd_common::data::{DataConfig, FrameId, GtSource, KittiDataset, SparseSource};
-use mdd_common::evaluate::{evaluate_model_with_progress, EvalSummary};
+use mdd_common::evaluate::{eval_options_for, evaluate_model_with_progress, EvalSummary};
 use mdd_common::evaluate_saved::evaluate_saved_files;
 use mdd_common::metrics::protocol::RatioStats;
 use mdd_common::metrics::{BatchEval, DepthMetrics, EvalOptions, EvalSplit, UncertaintyMetrics};
+use mdd_common::predict::LoadedModel;
 use mdd_common::spec::{Branch, JobSpec};
-use mdd_common::train::{eval_options_for, LoadedModel};
 use serde::Serialize;
 
 /// The evaluation mask (Monodepth2's `--eval_split`).

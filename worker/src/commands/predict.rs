@@ -11,8 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
-use mdd_common::predict::{predict_image, read_image, write_prediction};
-use mdd_common::train::LoadedModel;
+use mdd_common::predict::{predict_image, read_image, write_prediction, LoadedModel};
 
 #[derive(clap::Args, Debug)]
 pub struct PredictArgs {
@@ -85,7 +84,7 @@ pub fn run(args: &PredictArgs) -> Result<()> {
     })?;
     let net_w = args.width.unwrap_or(model.spec.dataset.width);
     let net_h = args.height.unwrap_or(model.spec.dataset.height);
-    if net_w == 0 || net_h == 0 || net_w % 32 != 0 || net_h % 32 != 0 {
+    if net_w == 0 || net_h == 0 || !net_w.is_multiple_of(32) || !net_h.is_multiple_of(32) {
         bail!("--width {net_w} --height {net_h}: both must be positive multiples of 32");
     }
     std::fs::create_dir_all(&args.out)

@@ -12,10 +12,11 @@ use candle_core::Device;
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_api::pb;
 use mdd_common::data::{batch_indices, Dataset};
+use mdd_common::evaluate::EvalReport;
 use mdd_common::job::open_job_data;
 use mdd_common::peer::Peer;
 use mdd_common::spec::{Branch, JobKind, JobSpec};
-use mdd_common::train::{BranchTrainer, EvalReport};
+use mdd_common::train::BranchTrainer;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -178,8 +179,14 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
             }
             tokio::select! {
                 _ = tokio::time::sleep(interval) => {}
-                _ = tokio::signal::ctrl_c() => return Ok(shutdown(current)),
-                _ = term.recv() => return Ok(shutdown(current)),
+                _ = tokio::signal::ctrl_c() => {
+                    shutdown(current);
+                    return Ok(());
+                }
+                _ = term.recv() => {
+                    shutdown(current);
+                    return Ok(());
+                }
             }
         }
     }
