@@ -7,7 +7,7 @@
 //! An element passes when `|analytic − numeric| ≤ tol · max(1, |analytic|, |numeric|)`.
 //!
 //! ```no_run
-//! use common::gradcheck::check_gradient;
+//! use mdd_common::gradcheck::check_gradient;
 //! # fn demo(a: candle_core::Tensor, b: candle_core::Tensor) -> Result<(), Box<dyn std::error::Error>> {
 //! let report = check_gradient(|x| x[0].mul(&x[1])?.exp(), &[a, b], 1e-6, 1e-6)?;
 //! report.ensure()?; // Err with the worst elements named when it fails
