@@ -37,9 +37,11 @@ pub fn invert_intrinsics(k: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
 /// Intrinsics scaled from one image size to another (Monodepth2 scales the normalised K by the size).
 pub fn scale_intrinsics(k: &[[f32; 4]; 4], sx: f32, sy: f32) -> [[f32; 4]; 4] {
     let mut out = *k;
-    for j in 0..4 {
-        out[0][j] *= sx;
-        out[1][j] *= sy;
+    for v in &mut out[0] {
+        *v *= sx;
+    }
+    for v in &mut out[1] {
+        *v *= sy;
     }
     out
 }
@@ -147,7 +149,7 @@ pub fn pixel_grid(h: usize, w: usize, dtype: DType, device: &Device) -> Result<T
     let mut data = Vec::with_capacity(3 * h * w);
     data.extend((0..h * w).map(|i| (i % w) as f32));
     data.extend((0..h * w).map(|i| (i / w) as f32));
-    data.extend(std::iter::repeat(1.0f32).take(h * w));
+    data.extend(std::iter::repeat_n(1.0f32, h * w));
     Tensor::from_vec(data, (3, h * w), device)?.to_dtype(dtype)
 }
 
@@ -263,10 +265,10 @@ mod tests {
         let m = transformation_from_parameters(&aa, &tr, false).unwrap();
         let mi = transformation_from_parameters(&aa, &tr, true).unwrap();
         let p: Vec<Vec<Vec<f64>>> = m.matmul(&mi).unwrap().to_vec3().unwrap();
-        for i in 0..4 {
-            for j in 0..4 {
+        for (i, row) in p[0].iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
                 // √(Σv² + ε) and the 1e-7 of Monodepth2 leave R orthogonal to about 1e-6.
-                assert!((p[0][i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-5);
+                assert!((v - if i == j { 1.0 } else { 0.0 }).abs() < 1e-5);
             }
         }
     }
@@ -293,10 +295,10 @@ mod tests {
             .unwrap()
             .to_vec3()
             .unwrap();
-        for r in 0..h {
-            for c in 0..w {
-                assert!((pix[r][c][0] - c as f32).abs() < 1e-4);
-                assert!((pix[r][c][1] - r as f32).abs() < 1e-4);
+        for (r, row) in pix.iter().enumerate() {
+            for (c, p) in row.iter().enumerate() {
+                assert!((p[0] - c as f32).abs() < 1e-4);
+                assert!((p[1] - r as f32).abs() < 1e-4);
             }
         }
     }

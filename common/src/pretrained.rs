@@ -60,17 +60,8 @@ pub enum PretrainedError {
         count: usize,
         names: String,
     },
-    #[error(
-        "pretrained weights {path}: {name} has shape {file:?} but the network's {prefix}.{name} is {network:?}{hint}"
-    )]
-    Shape {
-        path: PathBuf,
-        prefix: String,
-        name: String,
-        file: Vec<usize>,
-        network: Vec<usize>,
-        hint: &'static str,
-    },
+    #[error(transparent)]
+    Shape(Box<ShapeMismatch>),
     #[error("pretrained weights {path}: {name} has dtype {dtype:?}; only floating-point weights can be loaded")]
     Dtype {
         path: PathBuf,
@@ -82,8 +73,23 @@ pub enum PretrainedError {
         path: PathBuf,
         name: String,
         #[source]
-        source: candle_core::Error,
+        source: Box<candle_core::Error>,
     },
+}
+
+/// A tensor of the file whose shape is not the network's (boxed in [`PretrainedError::Shape`]: it is the
+/// largest variant).
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "pretrained weights {path}: {name} has shape {file:?} but the network's {prefix}.{name} is {network:?}{hint}"
+)]
+pub struct ShapeMismatch {
+    pub path: PathBuf,
+    pub prefix: String,
+    pub name: String,
+    pub file: Vec<usize>,
+    pub network: Vec<usize>,
+    pub hint: &'static str,
 }
 
 /// Which of the file's tensors are not weights of the encoder.
@@ -208,7 +214,7 @@ pub fn load_pretrained_encoder(
         let tensor_err = |source| PretrainedError::Tensor {
             path: path.to_path_buf(),
             name: name.to_string(),
-            source,
+            source: Box::new(source),
         };
         if !t.dtype().is_float() {
             return Err(PretrainedError::Dtype {
@@ -237,14 +243,14 @@ pub fn load_pretrained_encoder(
             } else {
                 "; torchvision's weights fit only an encoder of width 1 (model.encoder_width = 1.0)"
             };
-            return Err(PretrainedError::Shape {
+            return Err(PretrainedError::Shape(Box::new(ShapeMismatch {
                 path: path.to_path_buf(),
                 prefix: prefix.to_string(),
                 name: name.to_string(),
                 file: file_dims,
                 network: net_dims,
                 hint,
-            });
+            })));
         } else {
             t.clone()
         };
@@ -259,7 +265,7 @@ pub fn load_pretrained_encoder(
         var.set(&value).map_err(|source| PretrainedError::Tensor {
             path: path.to_path_buf(),
             name: name.to_string(),
-            source,
+            source: Box::new(source),
         })?;
     }
     tracing::info!(path = %path.display(), prefix, tensors = count, "loaded pretrained encoder weights");

@@ -204,7 +204,7 @@ fn full_width_file_into_a_narrow_encoder_names_the_shape_problem() {
     let err = load_pretrained_encoder(&vars, "encoder", &fixture("resnet18_tiny.safetensors"), 1)
         .unwrap_err();
     let msg = err.to_string();
-    assert!(matches!(err, PretrainedError::Shape { .. }), "{msg}");
+    assert!(matches!(err, PretrainedError::Shape(_)), "{msg}");
     assert!(
         msg.contains("resnet18_tiny.safetensors") && msg.contains("encoder_width"),
         "{msg}"

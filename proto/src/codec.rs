@@ -25,7 +25,7 @@ pub struct OddLength {
 
 /// The inverse of [`encode_f16`].
 pub fn decode_f16(bytes: &[u8]) -> Result<Vec<f32>, OddLength> {
-    if bytes.len() % 2 != 0 {
+    if !bytes.len().is_multiple_of(2) {
         return Err(OddLength { len: bytes.len() });
     }
     Ok(decode_whole(bytes))

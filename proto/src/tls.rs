@@ -149,7 +149,7 @@ pub fn endpoint(url: &str, ca: Option<&Path>) -> Result<Endpoint, TlsError> {
 mod tests {
     use super::*;
 
-    // A real self-signed certificate and key are made by the end-to-end tests (tests/tls.rs); here only the
+    // A real self-signed certificate and key are made by the end-to-end tests (tests/tests/tls.rs); here only the
     // shape of the PEM matters, so a short well-formed block is enough.
     const CERT: &str = "-----BEGIN CERTIFICATE-----\nMIIBAA==\n-----END CERTIFICATE-----\n";
     const KEY: &str = "-----BEGIN PRIVATE KEY-----\nMIIBAA==\n-----END PRIVATE KEY-----\n";

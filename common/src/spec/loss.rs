@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::SpecError;
+pub use crate::losses::DistillVariant;
 
 /// Which views the unsupervised photometric loss uses (Monodepth2's M, S and MS).
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
@@ -15,20 +16,6 @@ pub enum UnsupMode {
     S,
     /// Both.
     MS,
-}
-
-/// How the distillation term weights the teacher's depth (the paper's Table 3).
-#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
-#[serde(rename_all = "lowercase")]
-pub enum DistillVariant {
-    /// Uncertainty weighting: Σ|D_s − D_t|/σ_t / Σ 1/σ_t (the paper's method).
-    Uw,
-    /// Uncertainty thresholding: mean |D_s − D_t| over pixels with σ_t < τ.
-    Ut,
-    /// Both: weighted by 1/σ_t over pixels with σ_t < τ.
-    Uwt,
-    /// Plain mean |D_s − D_t|.
-    Plain,
 }
 
 /// Loss weights and switches (the paper's values as defaults).

@@ -11,8 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
-use mdd_common::predict::{predict_image, read_image, write_prediction};
-use mdd_common::train::LoadedModel;
+use mdd_common::predict::{predict_image, read_image, write_prediction, LoadedModel};
 
 #[derive(clap::Args, Debug)]
 pub struct PredictArgs {
