@@ -8,7 +8,8 @@ pub use crate::data::AugmentSpec;
 use super::{Branch, SpecError};
 
 /// One branch's settings. The job's default `[sup]` differs from this type's default: it turns the
-/// instance-aware noise on (see [`super::JobSpec`]'s `Default`).
+/// instance-aware noise on (see [`super::JobSpec`]'s `Default`), also when a `[sup.augment]` table sets
+/// other keys only.
 #[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct BranchSpec {

@@ -187,6 +187,11 @@ impl JobSpec {
         let mut spec: JobSpec = serde_path_to_error::deserialize(toml::Deserializer::new(text))
             .map_err(|e| parse_error(text, e))?;
         spec.encoder.fold_into(&mut spec.model)?;
+        // A `[sup]` or `[sup.augment]` table fills its missing keys from the plain augmentation defaults; the
+        // supervised branch's own default differs in one key, so keep it unless the text sets it.
+        if !sets_sup_instance_noise(text) {
+            spec.sup.augment.instance_noise = JobSpec::default().sup.augment.instance_noise;
+        }
         Ok(spec)
     }
 
@@ -258,3 +263,16 @@ fn parse_error(text: &str, e: serde_path_to_error::Error<toml::de::Error>) -> Sp
 
 #[cfg(test)]
 mod tests;
+
+/// Whether the spec text (already parsed once as a `JobSpec`, so valid TOML) writes
+/// `sup.augment.instance_noise` itself.
+fn sets_sup_instance_noise(text: &str) -> bool {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return false;
+    };
+    table
+        .get("sup")
+        .and_then(|s| s.get("augment"))
+        .and_then(|a| a.get("instance_noise"))
+        .is_some()
+}

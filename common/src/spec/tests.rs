@@ -201,3 +201,22 @@ fn lr_step_decay() {
     assert!((s.lr_at(10) - 1e-5).abs() < 1e-18);
     assert!((s.lr_at(25) - 1e-6).abs() < 1e-19);
 }
+
+#[test]
+fn a_sup_table_keeps_the_sup_branch_defaults_it_does_not_set() {
+    // Setting another key of the sup branch's augmentation must not switch its instance noise off.
+    let s = JobSpec::from_toml("[sup.augment]\np_flip = 0.3\n").unwrap();
+    assert!(s.sup.augment.instance_noise);
+    assert_eq!(s.sup.augment.p_flip, 0.3);
+    let s = JobSpec::from_toml("[sup]\n").unwrap();
+    assert!(s.sup.augment.instance_noise);
+    let s = JobSpec::from_toml("[sup.augment]\ninstance_noise = false\n").unwrap();
+    assert!(!s.sup.augment.instance_noise);
+    // The unsup branch's default stays off.
+    let s = JobSpec::from_toml("[unsup.augment]\np_flip = 0.3\n").unwrap();
+    assert!(!s.unsup.augment.instance_noise);
+    // A stored spec reads back as written.
+    let mut off = JobSpec::default();
+    off.sup.augment.instance_noise = false;
+    assert_eq!(JobSpec::from_toml(&off.to_toml()).unwrap(), off);
+}
