@@ -1,13 +1,5 @@
-//! Times the ops at the sizes of a 640×192, batch-4 training step:
-//! * bilinear sampling at 12×3×192×640 (the unsupervised step's 12 full-resolution warps in one
-//!   call): forward, and forward + backward w.r.t. the coordinates only (the training case: the
-//!   source image is data) and w.r.t. both inputs, for the custom op and the composite;
-//! * the ResNet stem max-pool on 4×64×96×320 (custom op and composite), SSIM's reflection pad +
-//!   3×3 mean on 12×3×192×640 (composed and fused), and the bilinear upsampling of 4×1×24×80
-//!   disparities to 192×640: forward and fwd+bwd.
-//!
-//! `cargo run --release -p mdd-common --example ops_timing [repeats] [filter]` (the filter keeps
-//! the lines whose name contains it: "custom", "composite", "pool", ...).
+//! Times the custom ops against their candle composites at the sizes of a 640×192, batch-4 training
+//! step; `cargo run --release -p mdd-common --example ops_timing [repeats] [filter]`.
 
 use candle_core::{Device, Tensor, Var};
 use mdd_common::ops::{
@@ -15,6 +7,13 @@ use mdd_common::ops::{
     resize_bilinear, sample_bilinear_composite, sample_bilinear_custom,
 };
 use std::time::Instant;
+
+// What is timed: bilinear sampling at 12×3×192×640 (the unsupervised step's 12 full-resolution
+// warps in one call), forward and forward + backward w.r.t. the coordinates only (the training
+// case: the source image is data) and w.r.t. both inputs; the ResNet stem max-pool on 4×64×96×320,
+// SSIM's reflection pad + 3×3 mean on 12×3×192×640 (composed and fused), and the bilinear
+// upsampling of 4×1×24×80 disparities to 192×640, forward and fwd+bwd. The filter keeps the lines
+// whose name contains it ("custom", "composite", "pool", ...).
 
 type Sampler = fn(&Tensor, &Tensor) -> candle_core::Result<Tensor>;
 

@@ -1,20 +1,19 @@
 //! How many threads candle's element-wise ops use on the CPU.
-//!
-//! candle 0.11 splits element-wise ops on tensors of ≥ 64 Ki elements (the `zeros + add` with which
-//! `backward` accumulates every node's gradient, the remaining candle ops of the losses) over its own
-//! "barrier pool" of `CANDLE_NUM_THREADS − 1` threads (default `RAYON_NUM_THREADS − 1`) besides the
-//! caller. Those threads spin ~25 000 times after every op before they sleep, and the caller spins
-//! until they finish, while our convolutions, GEMMs and custom ops run on rayon's pool of
-//! `RAYON_NUM_THREADS` threads: on a machine with as many cores as rayon threads the spinning takes
-//! cores from rayon (a profile of the 640×192 sup step: ~17 % of all samples spinning in that pool)
-//! and the memory-bound ops gain little from a second thread. With `CANDLE_NUM_THREADS=1` the pool
-//! has no thread and the element-wise ops run on the caller.
 
 /// The environment variable candle reads once, when its pool first starts.
 pub const CANDLE_NUM_THREADS: &str = "CANDLE_NUM_THREADS";
 
 /// The value to set for `CANDLE_NUM_THREADS` given its current value: `Some("1")` when unset or
 /// empty, `None` (keep what the user chose) otherwise.
+///
+/// candle 0.11 splits element-wise ops on tensors of ≥ 64 Ki elements (the `zeros + add` with which
+/// `backward` accumulates every node's gradient, the remaining candle ops of the losses) over its own
+/// "barrier pool" of `CANDLE_NUM_THREADS − 1` threads (default `RAYON_NUM_THREADS − 1`) besides the
+/// caller. Those threads spin ~25 000 times after every op before they sleep, and the caller spins
+/// until they finish, while our convolutions, GEMMs and custom ops run on rayon's pool of
+/// `RAYON_NUM_THREADS` threads: on a machine with as many cores as rayon threads the spinning takes
+/// cores from rayon and the memory-bound ops gain little from a second thread. With `CANDLE_NUM_THREADS=1` the pool
+/// has no thread and the element-wise ops run on the caller.
 pub fn candle_threads_default(current: Option<&str>) -> Option<&'static str> {
     match current {
         Some(v) if !v.trim().is_empty() => None,

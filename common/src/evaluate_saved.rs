@@ -1,12 +1,4 @@
 //! Monodepth2's `evaluate_depth.py --ext_disp_to_eval PRED.npy` on saved files (`worker eval --pred`).
-//!
-//! `PRED.npy` holds the predicted disparities the way evaluate_depth.py saves them: a float32 N×H×W array of
-//! `disp_to_depth(disp, 0.1, 100)[0]` (Monodepth2's scaled disparity; N×1×H×W is accepted too).
-//! `gt_depths.npz` is `export_gt_depth.py`'s output: member `data`, either one float32 N×H×W array (all maps of
-//! one size) or the object array numpy writes when the maps differ in size (KITTI's per-date sizes), N float32
-//! H_i×W_i maps. Image i of the predictions is evaluated against map i with
-//! [`evaluate_batch`](crate::metrics::evaluate_batch): Monodepth2's protocol exactly (see
-//! [`crate::metrics::protocol`]).
 
 use std::path::{Path, PathBuf};
 
@@ -161,6 +153,14 @@ pub fn load_gt_depths(path: &Path) -> Result<Vec<DepthMap>, SavedEvalError> {
 
 /// Evaluates saved disparities against ground-truth maps with Monodepth2's protocol. `pred_path` and
 /// `gt_path` only name the sources in errors.
+///
+/// `PRED.npy` holds the predicted disparities the way evaluate_depth.py saves them: a float32 N×H×W array of
+/// `disp_to_depth(disp, 0.1, 100)[0]` (Monodepth2's scaled disparity; N×1×H×W is accepted too).
+/// `gt_depths.npz` is `export_gt_depth.py`'s output: member `data`, either one float32 N×H×W array (all maps of
+/// one size) or the object array numpy writes when the maps differ in size (KITTI's per-date sizes), N float32
+/// H_i×W_i maps. Image i of the predictions is evaluated against map i with
+/// [`evaluate_batch`](crate::metrics::evaluate_batch): Monodepth2's protocol exactly (see
+/// [`crate::metrics::protocol`]).
 pub fn evaluate_saved(
     pred: &SavedDisparities,
     gt: &[DepthMap],

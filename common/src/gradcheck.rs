@@ -1,18 +1,5 @@
 //! Finite-difference gradient checking, in f64, for every differentiable function of the project
 //! (ops, losses, geometry).
-//!
-//! The checked scalar is `L = Σ f(inputs) ⊙ R` with `R` fixed random weights (seeded), so every
-//! output element matters and errors cannot cancel out. Analytic gradients come from candle's
-//! `backward`; numeric ones from central differences `(L(x + ε e_i) − L(x − ε e_i)) / 2ε`.
-//! An element passes when `|analytic − numeric| ≤ tol · max(1, |analytic|, |numeric|)`.
-//!
-//! ```no_run
-//! use mdd_common::gradcheck::check_gradient;
-//! # fn demo(a: candle_core::Tensor, b: candle_core::Tensor) -> Result<(), Box<dyn std::error::Error>> {
-//! let report = check_gradient(|x| x[0].mul(&x[1])?.exp(), &[a, b], 1e-6, 1e-6)?;
-//! report.ensure()?; // Err with the worst elements named when it fails
-//! # Ok(()) }
-//! ```
 
 use candle_core::{DType, Tensor, Var};
 use rand::{Rng, SeedableRng};
@@ -344,6 +331,19 @@ fn unflatten(mut i: usize, shape: &[usize]) -> Vec<usize> {
 /// Checks the gradient of `f` w.r.t. every element of every input (in f64) against central
 /// differences with step `eps`; see the module docs for the criterion. Returns the report;
 /// `check_gradient(..)?.ensure()?` fails with a message naming the worst elements.
+///
+/// The checked scalar is `L = Σ f(inputs) ⊙ R` with `R` fixed random weights (seeded), so every
+/// output element matters and errors cannot cancel out. Analytic gradients come from candle's
+/// `backward`; numeric ones from central differences `(L(x + ε e_i) − L(x − ε e_i)) / 2ε`.
+/// An element passes when `|analytic − numeric| ≤ tol · max(1, |analytic|, |numeric|)`.
+///
+/// ```no_run
+/// use mdd_common::gradcheck::check_gradient;
+/// # fn demo(a: candle_core::Tensor, b: candle_core::Tensor) -> Result<(), Box<dyn std::error::Error>> {
+/// let report = check_gradient(|x| x[0].mul(&x[1])?.exp(), &[a, b], 1e-6, 1e-6)?;
+/// report.ensure()?; // Err with the worst elements named when it fails
+/// # Ok(()) }
+/// ```
 pub fn check_gradient<F>(
     f: F,
     inputs: &[Tensor],

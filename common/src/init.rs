@@ -1,9 +1,4 @@
 //! Deterministic parameter initialisation.
-//!
-//! candle's `VarMap` draws initial weights from a thread-local RNG, so two runs of the same job would start
-//! from different weights. [`SeededVarMap`] is a `VarBuilder` backend that creates every variable from a
-//! ChaCha stream seeded by (job seed, variable name): the same seed gives the same network whatever the
-//! order in which modules are built.
 
 use candle_core::{DType, Device, Result, Shape, Tensor, Var};
 use candle_nn::init::{FanInOut, NormalOrUniform};
@@ -13,6 +8,11 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 /// A `VarMap` whose new variables are drawn from a seeded generator.
+///
+/// candle's `VarMap` draws initial weights from a thread-local RNG, so two runs of the same job would start
+/// from different weights. [`SeededVarMap`] is a `VarBuilder` backend that creates every variable from a
+/// ChaCha stream seeded by (job seed, variable name): the same seed gives the same network whatever the
+/// order in which modules are built.
 #[derive(Clone)]
 pub struct SeededVarMap {
     varmap: VarMap,

@@ -1,11 +1,5 @@
-//! `worker eval --pred PRED.npy --gt gt_depths.npz`: Monodepth2's evaluate_depth.py on saved files.
-//!
-//! The inputs are made here by hand: the ground truth both as one float32 N×H×W array and as the numpy object
-//! array of differently sized maps (its pickle written opcode by opcode in numpy 1's protocol-3 and numpy 2's
-//! protocol-4 forms), and also as read from files real numpy 1.26 and 2.4 wrote
-//! (`tests/fixtures/make_gt_fixture.py`). The expected metrics are worked out in this file from the protocol's
-//! rules, independently of the library: constant predicted disparities make the resized prediction constant,
-//! so each image's valid pixels, scale and metrics follow from the ground truth alone.
+//! `worker eval --pred PRED.npy --gt gt_depths.npz` (Monodepth2's evaluate_depth.py on saved files),
+//! checked against metrics worked out in this file from the protocol's rules.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,6 +8,12 @@ use mdd_common::data::DepthMap;
 use mdd_common::evaluate_saved::{evaluate_saved_files, load_gt_depths, SavedEvalError};
 use mdd_common::metrics::{DepthMetrics, EvalOptions, EvalSplit};
 use mdd_common::npy::{to_npy_bytes, write_npy, NpyArray, NpyData, NpyError};
+
+// The ground truth is given both as one float32 N×H×W array and as the numpy object array of
+// differently sized maps (its pickle written opcode by opcode in numpy 1's protocol-3 and numpy 2's
+// protocol-4 forms), and also as read from files real numpy 1.26 and 2.4 wrote
+// (`tests/fixtures/make_gt_fixture.py`). Constant predicted disparities make the resized prediction
+// constant, so each image's valid pixels, scale and metrics follow from the ground truth alone.
 
 // ---------------------------------------------------------------------------------------------------------
 // The ground truth of make_gt_fixture.py, rebuilt from its formulas.

@@ -1,10 +1,5 @@
 //! What the checks of `deploy/` share (`tests/tests/deploy_*.rs`): where the files are, YAML and
 //! command-line helpers, the endpoints the binaries serve, and the external tools the checks run.
-//!
-//! The external tools (`kubectl` for `kubectl kustomize`, `kubernetes-validate`, `hadolint`) are looked up in
-//! the virtual environment `deploy/ci-tools.sh` creates (`target/ci-tools/venv`), then on `PATH`. When one is
-//! missing, the checks that need it fail if `CI` is set and are skipped with a notice otherwise; the checks
-//! that need no tool always run.
 
 use serde_yaml::Value;
 use std::collections::BTreeSet;
@@ -125,6 +120,11 @@ pub fn in_ci() -> bool {
 }
 
 /// A tool from the virtual environment of `deploy/ci-tools.sh`, else from `PATH`.
+///
+/// The external tools (`kubectl` for `kubectl kustomize`, `kubernetes-validate`, `hadolint`) are looked up in
+/// the virtual environment `deploy/ci-tools.sh` creates (`target/ci-tools/venv`), then on `PATH`. When one is
+/// missing, the checks that need it fail if `CI` is set and are skipped with a notice otherwise; the checks
+/// that need no tool always run.
 pub fn find_tool(name: &str) -> Option<PathBuf> {
     let in_venv = repo_root().join("target/ci-tools/venv/bin").join(name);
     if in_venv.is_file() {

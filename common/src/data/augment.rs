@@ -1,28 +1,5 @@
 //! Per-branch augmentation: horizontal flip, colour jitter and the paper's instance-aware
 //! photometric noise.
-//!
-//! All draws of one sample come from one ChaCha8 stream seeded by (job seed, branch, step,
-//! index in batch), in a fixed order, whatever is enabled: flip coin, jitter coin, jitter
-//! draw, noise coin, noise jitter draw, pixel-noise seed. So a resumed run repeats them, and
-//! turning one option off does not change the others' draws.
-//!
-//! - **Flip** (p = `p_flip`): the whole sample, un-augmented frames included, with its sparse
-//!   and GT depth and mask ([`Sample::flip_horizontal`], which also mirrors cx). The trainer
-//!   flips the stereo sign from [`Augmented::flipped`].
-//! - **Colour jitter** (p = `p_jitter`): one [`JitterParams`] draw (brightness, contrast,
-//!   saturation in `1 ± 0.2`, hue `± 0.1`, random order) applied to every frame of the sample,
-//!   as Monodepth2 does.
-//! - **Instance-aware noise** (p = `p_noise`), applied after flip and jitter to the current
-//!   frame (the depth network's input; the other frames feed only the pose network and keep
-//!   the plain jitter). With `x` that frame, `J'` an independent jitter draw with the same
-//!   ranges, `n ~ N(0, noise_std²)` per pixel and channel, and `m` = 1 on instance pixels
-//!   (mask > 0) else 0:
-//!   `out = m·x + (1 − m)·clamp(J'(x) + n, 0, 1)`.
-//!   Instance pixels are therefore left exactly as they were. Without a mask the noise covers
-//!   the whole image, and a warning says so once per process.
-//!
-//! Augmented images only feed the networks ([`Augmented::net_input`]); losses use the
-//! un-augmented (possibly flipped) frames in [`Augmented::sample`].
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -47,6 +24,29 @@ fn shortest_f32<S: serde::Serializer>(v: &f32, s: S) -> Result<S::Ok, S::Error> 
 /// Which augmentations a branch uses. Defaults are Monodepth2's (flip and jitter with p = 0.5,
 /// brightness/contrast/saturation 0.2, hue 0.1); the instance-aware noise is off by default,
 /// with p = 1 and a pixel-noise σ of 0.02 (our choice: the paper gives no value).
+///
+/// All draws of one sample come from one ChaCha8 stream seeded by (job seed, branch, step,
+/// index in batch), in a fixed order, whatever is enabled: flip coin, jitter coin, jitter
+/// draw, noise coin, noise jitter draw, pixel-noise seed. So a resumed run repeats them, and
+/// turning one option off does not change the others' draws.
+///
+/// - **Flip** (p = `p_flip`): the whole sample, un-augmented frames included, with its sparse
+///   and GT depth and mask ([`Sample::flip_horizontal`], which also mirrors cx). The trainer
+///   flips the stereo sign from [`Augmented::flipped`].
+/// - **Colour jitter** (p = `p_jitter`): one [`JitterParams`] draw (brightness, contrast,
+///   saturation in `1 ± 0.2`, hue `± 0.1`, random order) applied to every frame of the sample,
+///   as Monodepth2 does.
+/// - **Instance-aware noise** (p = `p_noise`), applied after flip and jitter to the current
+///   frame (the depth network's input; the other frames feed only the pose network and keep
+///   the plain jitter). With `x` that frame, `J'` an independent jitter draw with the same
+///   ranges, `n ~ N(0, noise_std²)` per pixel and channel, and `m` = 1 on instance pixels
+///   (mask > 0) else 0:
+///   `out = m·x + (1 − m)·clamp(J'(x) + n, 0, 1)`.
+///   Instance pixels are therefore left exactly as they were. Without a mask the noise covers
+///   the whole image, and a warning says so once per process.
+///
+/// Augmented images only feed the networks ([`Augmented::net_input`]); losses use the
+/// un-augmented (possibly flipped) frames in [`Augmented::sample`].
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct AugmentSpec {

@@ -1,14 +1,4 @@
 //! Colour jitter with torchvision `ColorJitter` semantics on float RGB images in [0, 1].
-//!
-//! One draw ([`JitterParams`]) holds a brightness, contrast and saturation factor, a hue shift
-//! and the order the four adjustments are applied in (torchvision's `get_params` draws a random
-//! permutation). Each adjustment clamps to [0, 1]:
-//! - brightness `f`: `x·f`;
-//! - contrast `f`: `f·x + (1 − f)·m`, `m` the mean grey level of the whole image;
-//! - saturation `f`: `f·x + (1 − f)·g`, `g` the pixel's grey level;
-//! - hue `h` (fraction of a turn): rotate the HSV hue by `h`.
-//!
-//! Grey is ITU-R 601 luma `0.299 R + 0.587 G + 0.114 B`, as in torchvision.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -16,6 +6,16 @@ use serde::{Deserialize, Serialize};
 use super::image::Image;
 
 /// One colour-jitter draw.
+///
+/// One draw ([`JitterParams`]) holds a brightness, contrast and saturation factor, a hue shift
+/// and the order the four adjustments are applied in (torchvision's `get_params` draws a random
+/// permutation). Each adjustment clamps to [0, 1]:
+/// - brightness `f`: `x·f`;
+/// - contrast `f`: `f·x + (1 − f)·m`, `m` the mean grey level of the whole image;
+/// - saturation `f`: `f·x + (1 − f)·g`, `g` the pixel's grey level;
+/// - hue `h` (fraction of a turn): rotate the HSV hue by `h`.
+///
+/// Grey is ITU-R 601 luma `0.299 R + 0.587 G + 0.114 B`, as in torchvision.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct JitterParams {
     pub brightness: f32,

@@ -1,21 +1,4 @@
 //! KITTI loaders: the raw layout, annotated depth, Monodepth2 split files.
-//!
-//! Layout under `root` (KITTI raw, plus the depth benchmark moved into it the way
-//! mono-uncertainty's `prepare_kitti_data.sh` does):
-//! ```text
-//! <date>/calib_cam_to_cam.txt, calib_velo_to_cam.txt
-//! <date>/<drive>_sync/image_02|image_03/data/{:010}.png|jpg
-//! <date>/<drive>_sync/velodyne_points/data/{:010}.bin
-//! <date>/<drive>_sync/proj_depth/groundtruth/image_02|image_03/{:010}.png   (annotated, uint16/256)
-//!   (or, as unpacked from data_depth_annotated.zip: {train,val}/<drive>_sync/proj_depth/...)
-//! <date>/<drive>_sync/proj_depth/dense/image_02|image_03/{:010}.png         (synthetic only)
-//! <date>/<drive>_sync/instances_02|instances_03/data/{:010}.png             (optional masks)
-//! ```
-//! Opening a split checks, for every line, that the calibration parses and that every file the
-//! configuration needs exists; lines that fail are skipped and counted by reason in a
-//! [`SkipReport`] (logged), and a split with no usable line is an error. A file that turns out
-//! corrupt when read is an error naming its path; [`KittiDataset::verify`] decodes every
-//! sample once to find those up front.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -33,6 +16,23 @@ use super::split::{read_split_file, SplitLine};
 use super::velodyne::{project_to_depth, read_bin};
 
 /// File paths of one KITTI tree.
+///
+/// Layout under `root` (KITTI raw, plus the depth benchmark moved into it the way
+/// mono-uncertainty's `prepare_kitti_data.sh` does):
+/// ```text
+/// <date>/calib_cam_to_cam.txt, calib_velo_to_cam.txt
+/// <date>/<drive>_sync/image_02|image_03/data/{:010}.png|jpg
+/// <date>/<drive>_sync/velodyne_points/data/{:010}.bin
+/// <date>/<drive>_sync/proj_depth/groundtruth/image_02|image_03/{:010}.png   (annotated, uint16/256)
+///   (or, as unpacked from data_depth_annotated.zip: {train,val}/<drive>_sync/proj_depth/...)
+/// <date>/<drive>_sync/proj_depth/dense/image_02|image_03/{:010}.png         (synthetic only)
+/// <date>/<drive>_sync/instances_02|instances_03/data/{:010}.png             (optional masks)
+/// ```
+/// Opening a split checks, for every line, that the calibration parses and that every file the
+/// configuration needs exists; lines that fail are skipped and counted by reason in a
+/// [`SkipReport`] (logged), and a split with no usable line is an error. A file that turns out
+/// corrupt when read is an error naming its path; [`KittiDataset::verify`] decodes every
+/// sample once to find those up front.
 #[derive(Clone, Debug)]
 pub struct KittiLayout {
     pub root: PathBuf,

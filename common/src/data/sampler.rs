@@ -1,21 +1,21 @@
 //! The deterministic batch sampler both branches share.
-//!
-//! Epochs are independent random permutations of `0..dataset_len`, seeded by (job seed,
-//! epoch). With `drop_last` semantics an epoch has `floor(len / batch_size)` steps and a batch
-//! never spans two epochs; the `len % batch_size` indices at the end of each permutation are
-//! not used in that epoch. Step `t` is batch `t mod steps_per_epoch` of epoch
-//! `t div steps_per_epoch`. So both branches, and a resumed run, get the same indices for the
-//! same step without talking to each other.
-//!
-//! If the dataset is smaller than one batch, every epoch is one step whose batch repeats the
-//! epoch's permutation cyclically (so the batch is still full); an empty dataset or a zero batch
-//! size gives an empty batch.
 
 use rand::Rng;
 
 use super::seed::{rng_for, tags};
 
 /// A seeded permutation of `0..len` (Fisher–Yates).
+///
+/// Epochs are independent random permutations of `0..dataset_len`, seeded by (job seed,
+/// epoch). With `drop_last` semantics an epoch has `floor(len / batch_size)` steps and a batch
+/// never spans two epochs; the `len % batch_size` indices at the end of each permutation are
+/// not used in that epoch. Step `t` is batch `t mod steps_per_epoch` of epoch
+/// `t div steps_per_epoch`. So both branches, and a resumed run, get the same indices for the
+/// same step without talking to each other.
+///
+/// If the dataset is smaller than one batch, every epoch is one step whose batch repeats the
+/// epoch's permutation cyclically (so the batch is still full); an empty dataset or a zero batch
+/// size gives an empty batch.
 pub fn epoch_permutation(seed: u64, epoch: u64, len: usize) -> Vec<usize> {
     let mut rng = rng_for(&[tags::SAMPLER, seed, epoch]);
     let mut perm: Vec<usize> = (0..len).collect();

@@ -1,12 +1,5 @@
 //! The seven Eigen depth metrics, as Monodepth2's `compute_errors` computes them, and their mean
 //! over images.
-//!
-//! For paired ground truth `gt` and prediction `pred` (metres, both positive):
-//! `thresh = max(gt/pred, pred/gt)`, `a_k = mean(thresh < 1.25^k)`,
-//! `rmse = sqrt(mean((gt − pred)²))`, `rmse_log = sqrt(mean((ln gt − ln pred)²))`,
-//! `abs_rel = mean(|gt − pred|/gt)` and `sq_rel = mean((gt − pred)²/gt)`. The ratio `thresh` is
-//! computed in `f32` like numpy's; sums are in `f64` (numpy sums `float32` pairwise in `float32`,
-//! which differs in the 7th significant digit at most).
 
 use std::fmt;
 
@@ -24,6 +17,13 @@ pub const DEPTH_METRIC_NAMES: [&str; 7] =
 pub const DEPTH_METRIC_LOWER_IS_BETTER: [bool; 7] = [true, true, true, true, false, false, false];
 
 /// The seven depth metrics of one image, or their mean over images.
+///
+/// For paired ground truth `gt` and prediction `pred` (metres, both positive):
+/// `thresh = max(gt/pred, pred/gt)`, `a_k = mean(thresh < 1.25^k)`,
+/// `rmse = sqrt(mean((gt − pred)²))`, `rmse_log = sqrt(mean((ln gt − ln pred)²))`,
+/// `abs_rel = mean(|gt − pred|/gt)` and `sq_rel = mean((gt − pred)²/gt)`. The ratio `thresh` is
+/// computed in `f32` like numpy's; sums are in `f64` (numpy sums `float32` pairwise in `float32`,
+/// which differs in the 7th significant digit at most).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct DepthMetrics {
     pub abs_rel: f64,

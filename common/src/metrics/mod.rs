@@ -1,11 +1,5 @@
 //! Evaluation: the seven Eigen depth metrics under Monodepth2's protocol, and AUSE/AURG of a
-//! predicted uncertainty (Poggi et al. 2020). Plain Rust on `f32` slices; no tensors.
-//!
-//! A typical use, per image: [`protocol::prepare_image`] (resize, mask, scale, clamp), then
-//! [`depth::compute_errors`] on its output and, with an uncertainty map resized to the ground
-//! truth's size by [`resize::resize_inter_linear`] and gathered at
-//! [`protocol::PreparedImage::indices`], [`uncertainty::compute_aucs`]; average both over images.
-//! [`protocol::evaluate_batch`] does the depth part for a whole set.
+//! predicted uncertainty (Poggi et al. 2020), in plain Rust on `f32` slices.
 
 pub mod depth;
 pub mod error;

@@ -1,16 +1,16 @@
 //! Monodepth2's `--post_process`: blend the disparity of an image with the disparity of its
 //! horizontal mirror image, flipped back.
-//!
-//! With `x = linspace(0, 1, W)` per column, `l_mask = 1 − clip(20·(x − 0.05), 0, 1)` and
-//! `r_mask = l_mask` mirrored, the result is
-//! `r_mask·l + l_mask·r + (1 − l_mask − r_mask)·(l + r)/2`: the mean in the middle, and near each
-//! border the prediction that saw that border away from its own left edge (where disparity
-//! networks show their occlusion artefacts).
 
 use super::error::MetricsError;
 use super::map_view::MapView;
 
 /// Mirrors a row-major map left to right (to undo the flip of a prediction on a flipped input).
+///
+/// With `x = linspace(0, 1, W)` per column, `l_mask = 1 − clip(20·(x − 0.05), 0, 1)` and
+/// `r_mask = l_mask` mirrored, the result is
+/// `r_mask·l + l_mask·r + (1 − l_mask − r_mask)·(l + r)/2`: the mean in the middle, and near each
+/// border the prediction that saw that border away from its own left edge (where disparity
+/// networks show their occlusion artefacts).
 pub fn flip_horizontal(map: MapView<'_>) -> Vec<f32> {
     let w = map.width();
     let mut out = Vec::with_capacity(map.data().len());

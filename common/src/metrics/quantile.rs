@@ -1,11 +1,4 @@
 //! Percentiles and medians with numpy's semantics.
-//!
-//! `numpy.percentile(a, q)` with its default `method="linear"` sorts `a`, puts the virtual index at
-//! `(n − 1)·q/100`, and interpolates linearly between the two neighbouring order statistics; an
-//! index at or beyond `n − 1` takes the last value. Its interpolation is numpy's `_lerp`:
-//! `a + (b − a)·t` for `t < 0.5` and `b − (b − a)·(1 − t)` otherwise, which is reproduced here so
-//! that thresholds land on the same side of tied values. `numpy.median` takes the middle value for
-//! an odd count and the mean of the two middle values for an even one.
 
 use super::error::MetricsError;
 
@@ -44,6 +37,13 @@ fn numpy_lerp(a: f64, b: f64, t: f64) -> f64 {
 
 /// `numpy.percentile(sorted, q)` for values already sorted ascending (no NaN, at least one value).
 /// `q` is in percent, in [0, 100].
+///
+/// `numpy.percentile(a, q)` with its default `method="linear"` sorts `a`, puts the virtual index at
+/// `(n − 1)·q/100`, and interpolates linearly between the two neighbouring order statistics; an
+/// index at or beyond `n − 1` takes the last value. Its interpolation is numpy's `_lerp`:
+/// `a + (b − a)·t` for `t < 0.5` and `b − (b − a)·(1 − t)` otherwise, which is reproduced here so
+/// that thresholds land on the same side of tied values. `numpy.median` takes the middle value for
+/// an odd count and the mean of the two middle values for an even one.
 pub fn percentile_of_sorted(sorted: &[f64], q: f64) -> Result<f64, MetricsError> {
     check_q(q)?;
     if sorted.is_empty() {

@@ -1,20 +1,4 @@
 //! Bilinear resize of a single-channel `f32` map with OpenCV's `cv2.resize(…, INTER_LINEAR)` semantics.
-//!
-//! Monodepth2's evaluation resizes the predicted disparity to the ground truth's size with
-//! `cv2.resize(pred_disp, (W_gt, H_gt))`, whose default is `INTER_LINEAR`. For a destination column
-//! `dx`, OpenCV computes, in `f64` and then rounds to `f32`,
-//! `fx = (dx + 0.5)·scale_x − 0.5` with `scale_x = 1/(W_dst/W_src)` (half-pixel centres),
-//! `sx = floor(fx)` and the weight `fx − sx`. A source index before the first column becomes
-//! column 0 with weight 0; one at or after the last column becomes the last column with weight 0:
-//! the source coordinate is clamped to `[0, W_src − 1]`. Rows work the same way. The horizontal
-//! pass runs first, in `f32`, then the vertical one. (For an exact 2× reduction in both directions
-//! OpenCV switches to `INTER_AREA`, whose 2×2 mean equals this interpolation up to rounding.)
-//!
-//! Checked against opencv-python 5.1 on random maps (192×640 → 375×1242, 96×320 → 370×1224 and
-//! small odd sizes): equal to OpenCV's own code within 6e-8. The pip wheels route large `f32`
-//! resizes through Intel IPP by default, which differs from OpenCV's own code by up to 3e-5 on
-//! values in [0, 1] (`cv2.ipp.setUseIPP(False)` removes the difference); that moves the depth
-//! metrics by about 1e-6, far below the 3 decimals they are reported with.
 
 use super::error::MetricsError;
 use super::map_view::MapView;
@@ -83,6 +67,22 @@ fn apply(tap: &Tap, v0: f32, v1: f32) -> f32 {
 
 /// Resizes `src` to `dst_width × dst_height` as `cv2.resize(src, (dst_width, dst_height))` does
 /// (bilinear, half-pixel centres, clamped source coordinates). Returns the row-major result.
+///
+/// Monodepth2's evaluation resizes the predicted disparity to the ground truth's size with
+/// `cv2.resize(pred_disp, (W_gt, H_gt))`, whose default is `INTER_LINEAR`. For a destination column
+/// `dx`, OpenCV computes, in `f64` and then rounds to `f32`,
+/// `fx = (dx + 0.5)·scale_x − 0.5` with `scale_x = 1/(W_dst/W_src)` (half-pixel centres),
+/// `sx = floor(fx)` and the weight `fx − sx`. A source index before the first column becomes
+/// column 0 with weight 0; one at or after the last column becomes the last column with weight 0:
+/// the source coordinate is clamped to `[0, W_src − 1]`. Rows work the same way. The horizontal
+/// pass runs first, in `f32`, then the vertical one. (For an exact 2× reduction in both directions
+/// OpenCV switches to `INTER_AREA`, whose 2×2 mean equals this interpolation up to rounding.)
+///
+/// Checked against opencv-python 5.1 on random maps (192×640 → 375×1242, 96×320 → 370×1224 and
+/// small odd sizes): equal to OpenCV's own code within 6e-8. The pip wheels route large `f32`
+/// resizes through Intel IPP by default, which differs from OpenCV's own code by up to 3e-5 on
+/// values in [0, 1] (`cv2.ipp.setUseIPP(False)` removes the difference); that moves the depth
+/// metrics by about 1e-6, far below the 3 decimals they are reported with.
 pub fn resize_inter_linear(
     src: MapView<'_>,
     dst_width: usize,

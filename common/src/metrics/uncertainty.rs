@@ -1,20 +1,4 @@
 //! AUSE and AURG of an uncertainty map (Poggi et al., CVPR 2020, `compute_aucs`), per image.
-//!
-//! For the masked, scaled and clamped pixels of one image (see
-//! [`prepare_image`](super::protocol::prepare_image)) and the predicted uncertainty `u` at the same
-//! pixels (larger = less certain):
-//! * three per-pixel errors: `abs_rel = |gt − p|/gt`, the squared error `(gt − p)²` (curve value
-//!   `sqrt(mean)`, i.e. the RMSE of the kept pixels), and for `a1` the ratio
-//!   `max(gt/p, p/gt)` (curve value `mean(ratio ≥ 1.25)`, the outlier fraction, i.e. 1 − δ₁);
-//! * for `q = 0, 2, …, 98` (%): `thr_q = numpy.percentile(−u, q)`, keep the pixels with
-//!   `−u ≥ thr_q` (the most uncertain q % go first; tied values stay or go together), and the curve
-//!   value is the metric over the kept pixels; a trailing 0 closes the curve at x = 1;
-//! * the oracle curve is built the same way with `u` replaced by each metric's own per-pixel error
-//!   (for `a1`, the ratio);
-//! * with `x = linspace(0, 1, 51)` and `trapz` the trapezoidal rule,
-//!   `AUSE = trapz(curve) − trapz(oracle)` and `AURG = metric(all pixels) − trapz(curve)`.
-//!
-//! The image's values are then averaged over images ([`UncertaintyMetricsMean`]).
 
 use std::fmt;
 
@@ -333,6 +317,22 @@ impl SparsificationCurves {
 }
 
 /// AUSE/AURG of one image (mono-uncertainty's `compute_aucs`).
+///
+/// For the masked, scaled and clamped pixels of one image (see
+/// [`prepare_image`](super::protocol::prepare_image)) and the predicted uncertainty `u` at the same
+/// pixels (larger = less certain):
+/// * three per-pixel errors: `abs_rel = |gt − p|/gt`, the squared error `(gt − p)²` (curve value
+///   `sqrt(mean)`, i.e. the RMSE of the kept pixels), and for `a1` the ratio
+///   `max(gt/p, p/gt)` (curve value `mean(ratio ≥ 1.25)`, the outlier fraction, i.e. 1 − δ₁);
+/// * for `q = 0, 2, …, 98` (%): `thr_q = numpy.percentile(−u, q)`, keep the pixels with
+///   `−u ≥ thr_q` (the most uncertain q % go first; tied values stay or go together), and the curve
+///   value is the metric over the kept pixels; a trailing 0 closes the curve at x = 1;
+/// * the oracle curve is built the same way with `u` replaced by each metric's own per-pixel error
+///   (for `a1`, the ratio);
+/// * with `x = linspace(0, 1, 51)` and `trapz` the trapezoidal rule,
+///   `AUSE = trapz(curve) − trapz(oracle)` and `AURG = metric(all pixels) − trapz(curve)`.
+///
+/// The image's values are then averaged over images ([`UncertaintyMetricsMean`]).
 pub fn compute_aucs(
     gt: &[f32],
     pred: &[f32],

@@ -1,9 +1,5 @@
 //! Adam's update of one parameter as in-place passes over its data on the CPU: the first moment,
 //! the second moment, then the parameter, each one pass that writes its tensor's own storage.
-//!
-//! The same arithmetic, in the same order and in the tensor's dtype, as the candle-op composite in
-//! `optim::Adam` (`m·β1 + g·(1−β1)`, `v·β2 + g²·(1−β2)`, `p − m/(√v·(1/√bc2) + ε)·(lr/bc1)`), which
-//! takes ~10 ops and as many full-size allocations per parameter.
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Result, Tensor};
@@ -18,6 +14,10 @@ const PAR_MIN: usize = 1 << 15;
 const CHUNK: usize = 1 << 14;
 
 /// The step's constants: decay rates, ε, and the bias corrections folded into the learning rate.
+///
+/// The same arithmetic, in the same order and in the tensor's dtype, as the candle-op composite in
+/// `optim::Adam` (`m·β1 + g·(1−β1)`, `v·β2 + g²·(1−β2)`, `p − m/(√v·(1/√bc2) + ε)·(lr/bc1)`), which
+/// takes ~10 ops and as many full-size allocations per parameter.
 #[derive(Clone, Copy, Debug)]
 pub struct AdamCoefficients {
     pub beta1: f64,

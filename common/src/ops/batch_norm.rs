@@ -1,9 +1,5 @@
 //! 2-D batch normalisation over `[B, C, H, W]` (statistics per channel over batch and pixels,
 //! as PyTorch `BatchNorm2d`), optionally fused with the ReLU that follows it in ResNet.
-//!
-//! On the CPU in f32/f64 the statistics are one kernel and the normalisation a custom op with a
-//! hand-written backward (`batch_norm_cpu`); elsewhere, and as the test oracle, the composite
-//! from candle ops (the formula of candle-nn's `BatchNorm`).
 
 use super::batch_norm_cpu::{self, NormDims};
 use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
@@ -13,6 +9,10 @@ use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 const OP: &str = "batch_norm2d";
 
 /// The statistics a train-mode normalisation used (detached, `[C]`): mean and biased variance.
+///
+/// On the CPU in f32/f64 the statistics are one kernel and the normalisation a custom op with a
+/// hand-written backward (`batch_norm_cpu`); elsewhere, and as the test oracle, the composite
+/// from candle ops (the formula of candle-nn's `BatchNorm`).
 #[derive(Clone, Debug)]
 pub struct BatchStats {
     pub mean: Tensor,

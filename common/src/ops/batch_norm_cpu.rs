@@ -1,10 +1,5 @@
 //! CPU kernels of 2-D batch normalisation (optionally followed by ReLU): per-channel statistics
 //! over batch and pixels, the normalisation as one affine map per channel, and its backward.
-//!
-//! With `x̂ = (x − μ)·r`, `r = 1/√(σ² + ε)` and `y = γ·x̂ + β` (then ReLU), the backward with
-//! batch statistics is `dx = γ·r·(g − mean(g) − x̂·mean(g·x̂))`, `dγ = Σ g·x̂`, `dβ = Σ g`, where
-//! `g` is the output gradient masked by `y > 0` under ReLU; with fixed (running) statistics it
-//! is `dx = γ·r·g`. Sums are accumulated in f64. One rayon task per channel.
 
 use super::cpu_kernel::Real;
 use rayon::prelude::*;
@@ -67,6 +62,11 @@ fn affine<T: Real>(mean: &[f64], inv_std: &[f64], gamma: &[T], beta: &[T]) -> Ve
 }
 
 /// Forward: `y = γ·(x − μ)·r + β`, then ReLU with `relu`.
+///
+/// With `x̂ = (x − μ)·r`, `r = 1/√(σ² + ε)` and `y = γ·x̂ + β` (then ReLU), the backward with
+/// batch statistics is `dx = γ·r·(g − mean(g) − x̂·mean(g·x̂))`, `dγ = Σ g·x̂`, `dβ = Σ g`, where
+/// `g` is the output gradient masked by `y > 0` under ReLU; with fixed (running) statistics it
+/// is `dx = γ·r·g`. Sums are accumulated in f64. One rayon task per channel.
 pub(crate) fn forward<T: Real>(
     x: &[T],
     d: NormDims,

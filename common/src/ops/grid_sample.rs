@@ -1,11 +1,6 @@
 //! Bilinear sampling of an image at pixel coordinates with border padding: the warp of the
 //! photometric loss (Monodepth2's `F.grid_sample(..., padding_mode="border")` with the
 //! align_corners=True "intended" convention, sampling at the projected pixel itself).
-//!
-//! On the CPU in f32/f64 it runs as a candle custom op with hand-written kernels
-//! (`grid_sample_cpu`); elsewhere it falls back to [`sample_bilinear_composite`], which computes
-//! the same function from candle ops. Conventions at the borders are documented in
-//! `grid_sample_cpu`.
 
 use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
 use super::grid_sample_composite::sample_bilinear_composite;
@@ -21,6 +16,11 @@ const OP: &str = "sample_bilinear";
 ///
 /// Differentiable w.r.t. both `img` and `pix`. Dispatches to the custom CPU op for f32/f64 CPU
 /// tensors and to [`sample_bilinear_composite`] otherwise.
+///
+/// On the CPU in f32/f64 it runs as a candle custom op with hand-written kernels
+/// (`grid_sample_cpu`); elsewhere it falls back to [`sample_bilinear_composite`], which computes
+/// the same function from candle ops. Conventions at the borders are documented in
+/// `grid_sample_cpu`.
 pub fn sample_bilinear(img: &Tensor, pix: &Tensor) -> Result<Tensor> {
     check_inputs(img, pix)?;
     if has_cpu_kernel(img) {

@@ -1,14 +1,5 @@
 //! CPU kernels of bilinear sampling with border padding: the forward pass and the two halves of
 //! the backward pass (gradient w.r.t. the coordinates, gradient w.r.t. the image).
-//!
-//! Semantics (shared with `grid_sample_composite`): a coordinate `u` (column, pixels) is clamped
-//! to `[0, W-1]`, `v` (row) to `[0, H-1]`. The left/top tap is `i0 = min(floor(x), n-2)` (0 when
-//! `n == 1`), the weight of the right/bottom tap is `x - i0`. So a coordinate exactly on the upper
-//! border samples the last pixel with weight 1 and its derivative is the one-sided one from inside
-//! (`I[n-1] - I[n-2]`); exactly on the lower border (0) it is `I[1] - I[0]`. Coordinates strictly
-//! outside the image are clamped and get a zero gradient. At interior integer coordinates (where
-//! bilinear interpolation has a kink) the derivative is the right-hand one. A NaN coordinate gives
-//! a NaN sample.
 
 use super::cpu_kernel::Real;
 use rayon::prelude::*;
@@ -154,6 +145,15 @@ fn row_tasks<T>(buf: &mut [T], d: Dims) -> Vec<(usize, usize, Vec<&mut [T]>)> {
 
 /// Forward: `img` `[b,c,h,w]`, `pix` `[b,ho,wo,2]` (both contiguous) to `[b,c,ho,wo]`. Each tap
 /// is computed once per output pixel and applied to all channels.
+///
+/// Semantics (shared with `grid_sample_composite`): a coordinate `u` (column, pixels) is clamped
+/// to `[0, W-1]`, `v` (row) to `[0, H-1]`. The left/top tap is `i0 = min(floor(x), n-2)` (0 when
+/// `n == 1`), the weight of the right/bottom tap is `x - i0`. So a coordinate exactly on the upper
+/// border samples the last pixel with weight 1 and its derivative is the one-sided one from inside
+/// (`I[n-1] - I[n-2]`); exactly on the lower border (0) it is `I[1] - I[0]`. Coordinates strictly
+/// outside the image are clamped and get a zero gradient. At interior integer coordinates (where
+/// bilinear interpolation has a kink) the derivative is the right-hand one. A NaN coordinate gives
+/// a NaN sample.
 pub(crate) fn forward<T: Real>(img: &[T], pix: &[T], d: Dims) -> Vec<T> {
     let (hw_in, hw_out) = (d.hw_in(), d.hw_out());
     let mut out = vec![T::ZERO; d.b * d.c * hw_out];

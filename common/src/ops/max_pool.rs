@@ -1,8 +1,5 @@
-//! torchvision ResNet's stem max-pool: `nn.MaxPool2d(kernel_size=3, stride=2, padding=1)`,
-//! padding with −∞. candle's `max_pool2d` has no backward here (and a wrong one where
-//! kernel == stride). On the CPU (f32/f64) it is a custom op with a hand-written backward
-//! (`max_pool_cpu`); elsewhere, and as the test oracle, the maximum over strided views, whose
-//! gradient candle knows.
+//! torchvision ResNet's stem max-pool, `nn.MaxPool2d(kernel_size=3, stride=2, padding=1)` with −∞
+//! padding: a custom op with a hand-written backward on the CPU, strided views elsewhere.
 
 use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
 use super::max_pool_cpu::{self, PoolDims};
@@ -15,6 +12,7 @@ const OP: &str = "max_pool3x3_s2";
 /// `[B, C, ⌊(H−1)/2⌋+1, ⌊(W−1)/2⌋+1]`, differentiable. The gradient goes to each window's
 /// maximum. Ties: the CPU kernel gives it all to the first maximum in row-major order (as
 /// PyTorch); the composite fallback shares it among the tied elements.
+/// candle's own `max_pool2d` has no backward here (and a wrong one where kernel == stride).
 pub fn max_pool3x3_s2(x: &Tensor) -> Result<Tensor> {
     check_input(x)?;
     if has_cpu_kernel(x) {

@@ -1,12 +1,6 @@
 //! CPU kernels of the fused photometric error `pe = Σ_c [α·s_c + (1 − α)·|y_c − x_c|] / C` with
 //! `s = clamp((1 − SSIM(x, y))/2, 0, 1)` (Monodepth2: 3×3 reflect-padded means, C1 = 0.01², C2 = 0.03²),
 //! `x` the prediction and `y` the target, and its backward.
-//!
-//! With the local means `mx, my, qx = M(x²), qy = M(y²), qxy = M(xy)`: `A1 = 2·mx·my + C1`,
-//! `A2 = 2(qxy − mx·my) + C2`, `B1 = mx² + my² + C1`, `B2 = qx − mx² + qy − my² + C2`, `SSIM = N/D` with
-//! `N = A1·A2`, `D = B1·B2`. The backward takes `∂SSIM/∂(mx, my, qx, qy, qxy)` per pixel as
-//! `(∂N − SSIM·∂D)/D` and sends each through the adjoint of the mean; the L1 term's derivative w.r.t. `x`
-//! is `−sign(y − x)` with `sign(0) = 1` (candle's `abs`). One rayon task per (image, channel) plane.
 
 use super::cpu_kernel::Real;
 use super::reflect_mean_cpu::{mean_plane, mean_plane_adjoint};
@@ -62,6 +56,12 @@ fn terms(mx: f64, my: f64, qx: f64, qy: f64, qxy: f64) -> (f64, f64, f64, f64) {
 }
 
 /// Forward: the per-pixel error `[b, 1, h, w]`.
+///
+/// With the local means `mx, my, qx = M(x²), qy = M(y²), qxy = M(xy)`: `A1 = 2·mx·my + C1`,
+/// `A2 = 2(qxy − mx·my) + C2`, `B1 = mx² + my² + C1`, `B2 = qx − mx² + qy − my² + C2`, `SSIM = N/D` with
+/// `N = A1·A2`, `D = B1·B2`. The backward takes `∂SSIM/∂(mx, my, qx, qy, qxy)` per pixel as
+/// `(∂N − SSIM·∂D)/D` and sends each through the adjoint of the mean; the L1 term's derivative w.r.t. `x`
+/// is `−sign(y − x)` with `sign(0) = 1` (candle's `abs`). One rayon task per (image, channel) plane.
 pub(crate) fn forward<T: Real>(x: &[T], y: &[T], d: PhotoDims, alpha: f64) -> Vec<T> {
     let n = d.h * d.w;
     let per_c = 1.0 / d.c as f64;

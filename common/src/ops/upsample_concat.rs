@@ -1,9 +1,6 @@
 //! The depth decoder's nearest-neighbour ×2 upsampling followed by concatenation with the encoder's skip
 //! feature (`torch.cat([upsample(x), skip], 1)` in Monodepth2), fused: one copy forward, and a backward of
 //! 2×2 sums instead of candle's per-channel grouped convolution and concatenation gradients.
-//!
-//! On the CPU (f32/f64) a custom op (`upsample_concat_cpu`); elsewhere, and as the test oracle,
-//! [`upsample2x_concat_composite`].
 
 use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
 use super::upsample_concat_cpu::{self, UpDims};
@@ -14,6 +11,9 @@ const OP: &str = "upsample2x_concat";
 
 /// Nearest ×2 upsampling of `x` `[B, C, H, W]`, then `skip` `[B, Cs, 2H, 2W]` appended along the channels
 /// (none: the upsampling alone). Returns `[B, C + Cs, 2H, 2W]`; differentiable w.r.t. both.
+///
+/// On the CPU (f32/f64) a custom op (`upsample_concat_cpu`); elsewhere, and as the test oracle,
+/// [`upsample2x_concat_composite`].
 pub fn upsample2x_concat(x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
     check(x, skip)?;
     let kernel =

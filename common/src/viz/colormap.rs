@@ -1,10 +1,10 @@
 //! Colour maps as lookup tables: matplotlib's `magma` (depth and disparity) and `hot` (uncertainty).
-//!
-//! matplotlib samples each map into a 256-entry table and colours a normalised value `t` with entry
-//! `floor(256·t)` (1 itself takes the last entry); values below 0 take the first entry, above 1 the
-//! last, and NaN is the "bad" colour (transparent black, black once the alpha is dropped).
 
 /// A colour map.
+///
+/// matplotlib samples each map into a 256-entry table and colours a normalised value `t` with entry
+/// `floor(256·t)` (1 itself takes the last entry); values below 0 take the first entry, above 1 the
+/// last, and NaN is the "bad" colour (transparent black, black once the alpha is dropped).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Colormap {
     /// matplotlib's `magma`: black–purple–orange–pale yellow. Monodepth2 colours disparity with it.

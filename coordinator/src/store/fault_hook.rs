@@ -1,14 +1,13 @@
 //! Fault injection for the end-to-end tests, read from the environment once at start. Not for production:
 //! nothing sets these unless a test does.
-//!
-//! `MDD_FAULT_ABORT_IN_BLOB_WRITE=<n>`: the coordinator `std::process::abort()`s in the middle of writing the
-//! n-th checkpoint blob it receives (counted from 1 since this process started), after part of the bytes have
-//! reached the blob's temp file, as a power cut or SIGKILL at that moment would leave it
-//! (`tests/tests/faults.rs`).
 
 /// Environment variable of the blob-write crash hook.
 pub const ABORT_IN_BLOB_WRITE_ENV: &str = "MDD_FAULT_ABORT_IN_BLOB_WRITE";
 
+/// `MDD_FAULT_ABORT_IN_BLOB_WRITE=<n>`: the coordinator `std::process::abort()`s in the middle of writing the
+/// n-th checkpoint blob it receives (counted from 1 since this process started), after part of the bytes have
+/// reached the blob's temp file, as a power cut or SIGKILL at that moment would leave it
+/// (`tests/tests/faults.rs`).
 #[derive(Debug, thiserror::Error)]
 #[error("{ABORT_IN_BLOB_WRITE_ENV}='{value}' is not a blob number (1, 2, ...); unset it outside the fault tests")]
 pub struct FaultHookError {

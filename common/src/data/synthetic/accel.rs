@@ -1,14 +1,14 @@
 //! A one-dimensional grid along the road (Z) that finds the first primitive a ray hits.
-//!
-//! Street scenes are long and narrow: almost everything is localised in Z. Each primitive is
-//! listed in the Z cells its bounding box overlaps; a ray visits the cells its Z range crosses,
-//! nearest first, and stops once its best hit lies before the current cell's far boundary.
-//! Rays climbing above the tallest primitive stop there. Within a cell, a primitive is only
-//! tested if its bounding box overlaps the X and Y range the ray sweeps inside that cell.
 
 use super::shapes::{Aabb, Ray, Shape};
 
 /// The Z-cell index of a set of shapes.
+///
+/// Street scenes are long and narrow: almost everything is localised in Z. Each primitive is
+/// listed in the Z cells its bounding box overlaps; a ray visits the cells its Z range crosses,
+/// nearest first, and stops once its best hit lies before the current cell's far boundary.
+/// Rays climbing above the tallest primitive stop there. Within a cell, a primitive is only
+/// tested if its bounding box overlaps the X and Y range the ray sweeps inside that cell.
 #[derive(Clone, Debug)]
 pub struct ZGrid {
     z0: f64,

@@ -1,14 +1,4 @@
 //! Names and splits of a synthetic dataset.
-//!
-//! Drive `i` (0-based) is `2011_09_26/2011_09_26_drive_{i+1:04}_sync`. Every split uses the
-//! frames that have both temporal neighbours (1 ..= F − 2). With three or more drives the last
-//! `test_drives` drives (default 1) are the test split, the one before them validation, the rest
-//! training (so no test or validation scene is seen in training); with two drives,
-//! drive 1 is the test split and drive 0 is cut into its first 85 % (train) and the rest
-//! (validation); with one drive its frames are cut into 70 % train, 15 % validation, 15 % test,
-//! in that order. Train and validation lines take the left or right camera by a seeded coin per
-//! frame (both sides appear, as in Monodepth2's eigen_zhou lists); test lines use the left
-//! camera, like the eigen test list.
 
 use crate::data::sample::Side;
 use crate::data::seed::{derive_seed, tags};
@@ -17,6 +7,16 @@ use crate::data::split::{Split, SplitLine};
 use super::rig::DATE;
 
 /// The folder of drive `drive`: `<date>/<date>_drive_NNNN_sync`.
+///
+/// Drive `i` (0-based) is `2011_09_26/2011_09_26_drive_{i+1:04}_sync`. Every split uses the
+/// frames that have both temporal neighbours (1 ..= F − 2). With three or more drives the last
+/// `test_drives` drives (default 1) are the test split, the one before them validation, the rest
+/// training (so no test or validation scene is seen in training); with two drives,
+/// drive 1 is the test split and drive 0 is cut into its first 85 % (train) and the rest
+/// (validation); with one drive its frames are cut into 70 % train, 15 % validation, 15 % test,
+/// in that order. Train and validation lines take the left or right camera by a seeded coin per
+/// frame (both sides appear, as in Monodepth2's eigen_zhou lists); test lines use the left
+/// camera, like the eigen test list.
 pub fn drive_folder(drive: usize) -> String {
     format!("{DATE}/{DATE}_drive_{:04}_sync", drive + 1)
 }

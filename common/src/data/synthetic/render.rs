@@ -1,10 +1,4 @@
 //! Ray casting one camera view: colour, z-depth and instance mask.
-//!
-//! Each pixel casts one ray through its centre (`(u − cx)/fx, (v − cy)/fy, 1` in the camera
-//! frame), so the hit parameter is the z-depth. Shading is Lambertian under a sun plus ambient
-//! light, with contact shadows under cars, distance fog that fades into the sky colour by
-//! [`MAX_DISTANCE`], and the frame's exposure. Depth is stored in the 1/256 m steps of a KITTI
-//! depth PNG (0 for sky), so the in-memory data and the written files agree exactly.
 
 use crate::data::image::{DepthMap, Mask, Rgb8};
 
@@ -14,6 +8,12 @@ use super::shapes::{Ray, V3};
 use super::texture::{albedo, sky, Material, SurfacePoint};
 
 /// One rendered camera view.
+///
+/// Each pixel casts one ray through its centre (`(u − cx)/fx, (v − cy)/fy, 1` in the camera
+/// frame), so the hit parameter is the z-depth. Shading is Lambertian under a sun plus ambient
+/// light, with contact shadows under cars, distance fog that fades into the sky colour by
+/// [`MAX_DISTANCE`], and the frame's exposure. Depth is stored in the 1/256 m steps of a KITTI
+/// depth PNG (0 for sky), so the in-memory data and the written files agree exactly.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewRender {
     pub rgb: Rgb8,

@@ -1,11 +1,5 @@
 //! The synthetic recording rig: a KITTI-like stereo pair and velodyne on a car that drives
 //! along the road, and the calibration files it implies.
-//!
-//! Like KITTI, camera 0 is the rectified reference (1.65 m above the road); the colour cameras
-//! sit at x = −0.06 m (camera 2, left) and x = +0.48 m (camera 3, right), a 0.54 m baseline.
-//! The intrinsics follow Monodepth2's normalised KITTI K: fx = 0.58·W, fy = 1.92·H,
-//! cx = 0.5·W, cy = 0.5·H (0-based pixel centres). The velodyne is mounted 0.08 m above and
-//! 0.27 m behind camera 0 with a small fixed rotation, as in KITTI's `calib_velo_to_cam.txt`.
 
 use crate::data::calib::RigCalibration;
 
@@ -17,6 +11,12 @@ pub const CAMERA_HEIGHT: f64 = 1.65;
 pub const DATE: &str = "2011_09_26";
 
 /// Geometry of the rig (fixed for a dataset).
+///
+/// Like KITTI, camera 0 is the rectified reference (1.65 m above the road); the colour cameras
+/// sit at x = −0.06 m (camera 2, left) and x = +0.48 m (camera 3, right), a 0.54 m baseline.
+/// The intrinsics follow Monodepth2's normalised KITTI K: fx = 0.58·W, fy = 1.92·H,
+/// cx = 0.5·W, cy = 0.5·H (0-based pixel centres). The velodyne is mounted 0.08 m above and
+/// 0.27 m behind camera 0 with a small fixed rotation, as in KITTI's `calib_velo_to_cam.txt`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rig {
     pub width: usize,

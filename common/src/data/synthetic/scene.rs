@@ -1,15 +1,4 @@
 //! Procedural street scenes: the layout of one drive and its state at each frame.
-//!
-//! A straight road along +Z (lanes `|X| < 5 m`, dashed centre line, parking-lane lines,
-//! crosswalks), raised sidewalks (`5 ≤ |X| ≤ 8`, 0.15 m curb), building blocks behind them with
-//! gaps, parked cars in the parking lanes, oncoming cars and cars ahead in the ego lane that
-//! move between frames, poles (plain, with a sign, or lamp posts with an arm over the road),
-//! trees, and pedestrians walking along the sidewalks. Everything is drawn from a ChaCha8
-//! stream seeded by (dataset seed, drive), so a drive is the same whenever it is generated.
-//!
-//! Instance ids (mask values) are given to cars, poles (with their sign or arm) and people;
-//! ids run 1..=255 through the drive and wrap, so two objects far apart along a long drive may
-//! share an id.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -72,6 +61,17 @@ struct Mover {
 }
 
 /// The layout of one drive.
+///
+/// A straight road along +Z (lanes `|X| < 5 m`, dashed centre line, parking-lane lines,
+/// crosswalks), raised sidewalks (`5 ≤ |X| ≤ 8`, 0.15 m curb), building blocks behind them with
+/// gaps, parked cars in the parking lanes, oncoming cars and cars ahead in the ego lane that
+/// move between frames, poles (plain, with a sign, or lamp posts with an arm over the road),
+/// trees, and pedestrians walking along the sidewalks. Everything is drawn from a ChaCha8
+/// stream seeded by (dataset seed, drive), so a drive is the same whenever it is generated.
+///
+/// Instance ids (mask values) are given to cars, poles (with their sign or arm) and people;
+/// ids run 1..=255 through the drive and wrap, so two objects far apart along a long drive may
+/// share an id.
 #[derive(Clone, Debug)]
 pub struct DriveScene {
     /// Seed of the procedural textures.

@@ -1,11 +1,10 @@
 //! Vector maths and ray intersections with the primitives synthetic scenes are made of:
 //! axis-aligned boxes, vertical capped cylinders and spheres.
-//!
-//! World frame of the synthetic scenes: X right across the road, Y down, Z forward along the
-//! road; the road surface is Y = 0, so a height `h` above it is `Y = −h`.
 
 use std::ops::{Add, Mul, Neg, Sub};
 
+/// World frame of the synthetic scenes: X right across the road, Y down, Z forward along the
+/// road; the road surface is Y = 0, so a height `h` above it is `Y = −h`.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct V3 {
     pub x: f64,

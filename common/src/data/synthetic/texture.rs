@@ -1,10 +1,4 @@
 //! Procedural textures: value noise, box-filtered stripes, and the albedo of every material.
-//!
-//! Textures are pure functions of the surface point (world coordinates for static things,
-//! object-local coordinates for moving ones), so a point looks the same from every camera and
-//! every frame, which is what photometric losses need. Aliasing is controlled by the pixel
-//! footprint `fp` (metres covered by one pixel at the hit): stripe patterns are box-filtered
-//! exactly over the footprint, and noise octaves finer than the footprint fade to their mean.
 
 use super::shapes::V3;
 
@@ -232,6 +226,12 @@ fn grey(v: f64) -> Rgb {
 }
 
 /// The albedo (display-referred base colour in [0, 1]) of `material` at `sp`.
+///
+/// Textures are pure functions of the surface point (world coordinates for static things,
+/// object-local coordinates for moving ones), so a point looks the same from every camera and
+/// every frame, which is what photometric losses need. Aliasing is controlled by the pixel
+/// footprint `fp` (metres covered by one pixel at the hit): stripe patterns are box-filtered
+/// exactly over the footprint, and noise octaves finer than the footprint fade to their mean.
 pub fn albedo(material: &Material, sp: &SurfacePoint, seed: u64) -> Rgb {
     match material {
         Material::Road => road(sp, seed),
