@@ -13,6 +13,9 @@
 //! An `.npz` is a zip archive whose members are `<name>.npy`; [`write_npz`] deflates them like
 //! `np.savez_compressed`. Written archives are byte-for-byte reproducible: every member carries
 //! the zip epoch (1980-01-01 00:00) as its timestamp and fixed permissions.
+//!
+//! Errors name the file, never quote more of it than a short sanitised excerpt (a dtype, a member name),
+//! and sizes taken from a file are checked before anything is allocated for them.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Seek, Write};
@@ -23,6 +26,17 @@ pub mod object_array;
 pub use object_array::ObjectArray;
 
 const MAGIC: &[u8; 6] = b"\x93NUMPY";
+
+/// Longest name (dtype, archive member) an error quotes.
+const NAME_CHARS: usize = 32;
+/// Most archive members a missing-member error lists.
+const LISTED_MEMBERS: usize = 8;
+/// The most bytes reserved up front for a member, whatever size its zip header claims.
+const MAX_RESERVE: u64 = 64 << 20;
+
+fn quote(name: &str) -> String {
+    crate::data::excerpt::excerpt(name, NAME_CHARS)
+}
 
 /// What can go wrong reading or writing `.npy` / `.npz` data.
 #[derive(Debug, thiserror::Error)]
@@ -244,10 +258,12 @@ pub fn parse_header(bytes: &[u8], what: &str) -> Result<NpyHeader, NpyError> {
         if part.is_empty() {
             continue;
         }
-        let dim = part
-            .trim_end_matches('L')
-            .parse::<usize>()
-            .map_err(|_| format_err(what, format!("bad shape entry {part:?}")))?;
+        let dim = part.trim_end_matches('L').parse::<usize>().map_err(|_| {
+            format_err(
+                what,
+                format!("shape entry {} is not a size", shape.len() + 1),
+            )
+        })?;
         shape.push(dim);
     }
     Ok(NpyHeader {
@@ -277,18 +293,25 @@ pub fn from_npy_bytes(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
             what: what.to_string(),
         });
     }
-    let count: usize = header.shape.iter().product();
+    let count = header
+        .shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or_else(|| format_err(what, "the shape holds more values than memory can"))?;
     let body = &bytes[header.data_offset..];
     let data = match header.descr.as_str() {
         "<f4" => {
-            if body.len() < count * 4 {
+            let need = count
+                .checked_mul(4)
+                .ok_or_else(|| format_err(what, "the shape holds more values than memory can"))?;
+            if body.len() < need {
                 return Err(format_err(
                     what,
-                    format!("expected {} data bytes, found {}", count * 4, body.len()),
+                    format!("expected {need} data bytes, found {}", body.len()),
                 ));
             }
             NpyData::F32(
-                body[..count * 4]
+                body[..need]
                     .chunks_exact(4)
                     .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                     .collect(),
@@ -306,7 +329,7 @@ pub fn from_npy_bytes(bytes: &[u8], what: &str) -> Result<NpyArray, NpyError> {
         other => {
             return Err(NpyError::UnsupportedDtype {
                 what: what.to_string(),
-                descr: other.to_string(),
+                descr: quote(other),
             })
         }
     };
@@ -387,9 +410,9 @@ pub fn read_npz_from<R: Read + Seek>(
     for i in 0..archive.len() {
         let mut member = archive.by_index(i).map_err(zip_err)?;
         let member_name = member.name().map_err(zip_err)?.to_string();
-        let mut bytes = Vec::with_capacity(member.size() as usize);
+        let mut bytes = Vec::with_capacity(member.size().min(MAX_RESERVE) as usize);
         member.read_to_end(&mut bytes).map_err(io_err(path))?;
-        let what = format!("{}:{member_name}", path.display());
+        let what = format!("{}:{}", path.display(), quote(&member_name));
         let array = from_npy_bytes(&bytes, &what)?;
         let key = member_name
             .strip_suffix(".npy")
@@ -436,12 +459,24 @@ pub fn read_npz_member(path: &Path, name: &str) -> Result<NpyValue, NpyError> {
     let index = match archive.index_for_name(&member_name) {
         Some(i) => i,
         None => {
-            let found = archive
+            // Only the archive's arrays, sanitised and few: the archive may not be an .npz at all.
+            let arrays: Vec<String> = archive
                 .file_names()
                 .filter_map(Result::ok)
-                .map(|n| n.strip_suffix(".npy").unwrap_or(&n).to_string())
+                .filter_map(|n| n.strip_suffix(".npy").map(quote))
+                .collect();
+            let mut found = arrays
+                .iter()
+                .take(LISTED_MEMBERS)
+                .cloned()
                 .collect::<Vec<_>>()
                 .join(", ");
+            if arrays.len() > LISTED_MEMBERS {
+                found.push_str(&format!(" and {} more", arrays.len() - LISTED_MEMBERS));
+            }
+            if arrays.is_empty() {
+                found = format!("no .npy member among {}", archive.len());
+            }
             return Err(NpyError::MissingMember {
                 path: path.to_path_buf(),
                 name: name.to_string(),
@@ -450,7 +485,7 @@ pub fn read_npz_member(path: &Path, name: &str) -> Result<NpyValue, NpyError> {
         }
     };
     let mut member = archive.by_index(index).map_err(zip_err)?;
-    let mut bytes = Vec::with_capacity(member.size() as usize);
+    let mut bytes = Vec::with_capacity(member.size().min(MAX_RESERVE) as usize);
     member.read_to_end(&mut bytes).map_err(io_err(path))?;
     value_from_npy_bytes(&bytes, &format!("{}:{member_name}", path.display()))
 }

@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use super::bounded_read::{read_text_bounded, MAX_CALIB_BYTES};
 use super::error::DataError;
 
 /// One parsed calibration file.
@@ -47,10 +48,14 @@ impl CalibFile {
         out
     }
 
-    /// Reads and parses a calibration file.
+    /// Reads (at most [`MAX_CALIB_BYTES`]) and parses a calibration file. Errors name keys and numbers,
+    /// never the file's text.
     pub fn read(path: &Path) -> Result<Self, DataError> {
-        let content = std::fs::read_to_string(path)
-            .map_err(|e| DataError::io(path, "the calibration of a split line's date", e))?;
+        let content = read_text_bounded(
+            path,
+            MAX_CALIB_BYTES,
+            "the calibration of a split line's date",
+        )?;
         Ok(Self::parse(&content))
     }
 

@@ -15,19 +15,19 @@ pub enum DataError {
         "{path}: missing file (expected by {needed_by}); check the dataset root and the split file"
     )]
     Missing { path: PathBuf, needed_by: String },
-    #[error("{path}: cannot decode image: {source} (the file is corrupt or not a PNG/JPEG; re-extract or regenerate it)")]
-    Decode {
-        path: PathBuf,
-        #[source]
-        source: image::ImageError,
-    },
+    /// An image that does not decode; `reason` is the decoder's message (sanitised) for a file that starts as
+    /// a PNG or JPEG does, and says only that it is neither otherwise.
+    #[error("{path}: cannot decode image: {reason} (the file is corrupt or not a PNG/JPEG; re-extract or regenerate it)")]
+    Decode { path: PathBuf, reason: String },
     #[error("{path}: {reason}")]
     Corrupt { path: PathBuf, reason: String },
-    #[error("{path}:{line_no}: bad split line {line:?}: {reason}")]
+    /// A bad line of a split file; `excerpt` is a sanitised start of the line, only once the file has shown
+    /// itself to be a split file (a valid line before it).
+    #[error("{path}:{line_no}: bad split line: {reason}{}", quoted(excerpt))]
     SplitLine {
         path: PathBuf,
         line_no: usize,
-        line: String,
+        excerpt: Option<String>,
         reason: String,
     },
     #[error("{path}: bad calibration: {reason}")]
@@ -51,6 +51,13 @@ pub enum DataError {
     Config(String),
     #[error(transparent)]
     Npy(#[from] crate::npy::NpyError),
+}
+
+fn quoted(excerpt: &Option<String>) -> String {
+    match excerpt {
+        Some(e) => format!(" (the line starts \"{e}\")"),
+        None => String::new(),
+    }
 }
 
 impl DataError {

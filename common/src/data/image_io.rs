@@ -1,7 +1,8 @@
 //! Reading and writing images, KITTI uint16 depth PNGs and 8-bit instance-mask PNGs.
 //!
 //! Writers are deterministic (fixed PNG compression and filter settings), so the same pixels
-//! always give the same bytes.
+//! always give the same bytes. Readers bound the file's size, and a file that is not an image is
+//! refused without quoting any of it.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -9,22 +10,36 @@ use std::path::Path;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 
+use super::bounded_read::{read_bounded, MAX_IMAGE_BYTES};
 use super::error::DataError;
+use super::excerpt::excerpt;
 use super::image::{depth_to_png_value, DepthMap, Mask, Rgb8};
 
 fn read_bytes(path: &Path, needed_by: &str) -> Result<Vec<u8>, DataError> {
-    std::fs::read(path).map_err(|e| DataError::io(path, needed_by, e))
+    read_bounded(path, MAX_IMAGE_BYTES, needed_by)
+}
+
+/// Longest decoder message quoted.
+const MAX_REASON_CHARS: usize = 160;
+
+/// Whether `bytes` start as a PNG or a JPEG file does.
+fn looks_like_an_image(bytes: &[u8]) -> bool {
+    bytes.starts_with(b"\x89PNG\r\n\x1a\n") || bytes.starts_with(&[0xff, 0xd8, 0xff])
 }
 
 fn decode(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage, DataError> {
+    let refused = |reason: String| DataError::Decode {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if !looks_like_an_image(bytes) {
+        return Err(refused("it is not a PNG or JPEG file".to_string()));
+    }
     image::ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| DataError::io(path, "image decoding", e))?
         .decode()
-        .map_err(|source| DataError::Decode {
-            path: path.to_path_buf(),
-            source,
-        })
+        .map_err(|e| refused(excerpt(&e.to_string(), MAX_REASON_CHARS)))
 }
 
 /// Reads a PNG or JPEG colour image as 8-bit RGB (grey images are expanded to RGB).

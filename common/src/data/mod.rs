@@ -7,10 +7,12 @@
 
 pub mod assemble;
 pub mod augment;
+pub mod bounded_read;
 pub mod calib;
 pub mod color_jitter;
 pub mod config;
 pub mod error;
+pub mod excerpt;
 pub mod image;
 pub mod image_io;
 pub mod kitti;

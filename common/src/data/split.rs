@@ -2,12 +2,18 @@
 //!
 //! The side is `l` or `r` (also `2` / `3`, Monodepth2's `side_map`); the frame index may be
 //! zero-padded (`0000000069`, as in the eigen test list). Blank lines are ignored.
+//!
+//! A job may name any file as its split, so errors never quote a line of a file that has not shown itself
+//! to be a split file: a bad line is named by file and number, with its reason, and only after a valid line
+//! with a short sanitised excerpt of it.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::bounded_read::{read_text_bounded, MAX_SPLIT_BYTES};
 use super::error::DataError;
+use super::excerpt::{excerpt, EXCERPT_CHARS};
 use super::sample::Side;
 
 /// Which part of a dataset.
@@ -58,7 +64,7 @@ impl SplitLine {
         format!("{} {} {}", self.folder, self.frame, self.side.letter())
     }
 
-    /// Parses one line; `Err` carries the reason.
+    /// Parses one line; `Err` carries the reason, which names the field at fault but never quotes it.
     pub fn parse(line: &str) -> Result<Self, String> {
         let parts: Vec<&str> = line.split_whitespace().collect();
         if parts.len() != 3 {
@@ -69,20 +75,21 @@ impl SplitLine {
         }
         let folder = parts[0].trim_end_matches('/').to_string();
         if !folder.contains('/') {
-            return Err(format!(
-                "folder {folder:?} is not <date>/<drive>_sync (odometry splits are not supported)"
-            ));
+            return Err(
+                "the folder (field 1) is not <date>/<drive>_sync (odometry splits are not supported)"
+                    .to_string(),
+            );
         }
         if folder.split('/').any(|c| c == ".." || c.is_empty()) {
-            return Err(format!("folder {folder:?} must be a plain relative path"));
+            return Err("the folder (field 1) must be a plain relative path".to_string());
         }
         let frame = parts[1]
             .parse::<usize>()
-            .map_err(|_| format!("frame index {:?} is not a non-negative integer", parts[1]))?;
+            .map_err(|_| "the frame index (field 2) is not a non-negative integer".to_string())?;
         let side = match parts[2] {
             "l" | "2" => Side::Left,
             "r" | "3" => Side::Right,
-            other => return Err(format!("side {other:?} is not l, r, 2 or 3")),
+            _ => return Err("the side (field 3) is not l, r, 2 or 3".to_string()),
         };
         Ok(Self {
             folder,
@@ -92,14 +99,16 @@ impl SplitLine {
     }
 }
 
-/// Reads a split file. Every line must parse: a malformed line is an error naming the file and
-/// the line number, since a split with garbage in it should not be trained on.
+/// Reads a split file (a regular UTF-8 file of at most [`MAX_SPLIT_BYTES`]). Every line must parse: a
+/// malformed line is an error naming the file and the line number, since a split with garbage in it should
+/// not be trained on.
 pub fn read_split_file(path: &Path) -> Result<Vec<SplitLine>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, "the split", e))?;
+    let text = read_text_bounded(path, MAX_SPLIT_BYTES, "a split file")?;
     parse_split(&text, path)
 }
 
-/// Parses split-file text; `path` names it in errors.
+/// Parses split-file text; `path` names it in errors. A bad line is quoted (sanitised, capped) only when a
+/// valid line came before it, i.e. when the file is a split file.
 pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitLine>, DataError> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -109,7 +118,7 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<SplitLine>, DataError>
         let parsed = SplitLine::parse(line).map_err(|reason| DataError::SplitLine {
             path: path.to_path_buf(),
             line_no: i + 1,
-            line: line.to_string(),
+            excerpt: (!out.is_empty()).then(|| excerpt(line.trim(), EXCERPT_CHARS)),
             reason,
         })?;
         out.push(parsed);

@@ -20,6 +20,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use super::bounded_read::{read_bounded, MAX_VELODYNE_BYTES};
 use super::calib::Calibration;
 use super::error::DataError;
 use super::image::DepthMap;
@@ -46,10 +47,9 @@ pub fn parse_bin(bytes: &[u8], path: &Path) -> Result<Vec<VeloPoint>, DataError>
     Ok(out)
 }
 
-/// Reads a velodyne `.bin` scan.
+/// Reads a velodyne `.bin` scan (at most [`MAX_VELODYNE_BYTES`]).
 pub fn read_bin(path: &Path) -> Result<Vec<VeloPoint>, DataError> {
-    let bytes =
-        std::fs::read(path).map_err(|e| DataError::io(path, "a split line (velodyne)", e))?;
+    let bytes = read_bounded(path, MAX_VELODYNE_BYTES, "a split line (velodyne)")?;
     parse_bin(&bytes, path)
 }
 

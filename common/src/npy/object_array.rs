@@ -201,11 +201,15 @@ impl<'a> Machine<'a> {
 
     fn global(&self, module: &str, name: &str) -> Result<Global, NpyError> {
         match (module, name) {
-            ("numpy.core.multiarray" | "numpy._core.multiarray", "_reconstruct") => Ok(Global::Reconstruct),
+            ("numpy.core.multiarray" | "numpy._core.multiarray", "_reconstruct") => {
+                Ok(Global::Reconstruct)
+            }
             ("numpy", "ndarray") => Ok(Global::NdArray),
             ("numpy", "dtype") => Ok(Global::Dtype),
             _ => Err(self.err(format!(
-                "the pickle names {module}.{name}, which is not part of a numpy array of float arrays"
+                "the pickle names {}.{}, which is not part of a numpy array of float arrays",
+                crate::data::excerpt::excerpt(module, 40),
+                crate::data::excerpt::excerpt(name, 40)
             ))),
         }
     }
