@@ -4,7 +4,7 @@
 #   mkdir -p deploy/secrets && openssl rand -hex 32 > deploy/secrets/mdd_token
 #   chmod 0644 deploy/secrets/mdd_token     # compose bind-mounts the file as is; the containers run as uid 10001
 #   docker compose -f deploy/compose.yaml up -d --build
-#   open http://127.0.0.1:8080/             # the dashboard
+#   open http://127.0.0.1:8080/             # the dashboard: log in with the token of deploy/secrets/mdd_token
 #
 # Datasets (a KITTI raw tree) go in deploy/data/, mounted read-only at /data in every container.
 # deploy/README.md has the rest (submitting a job, more workers, the CUDA worker).
@@ -61,6 +61,8 @@ services:
       - "2"
       - --health-addr
       - 0.0.0.0:8081
+      - --data-root
+      - /data
     environment: &worker-environment
       MDD_TOKEN_FILE: /run/secrets/mdd_token
       MDD_HEALTH_PORT: "8081"
@@ -92,6 +94,8 @@ services:
       - "2"
       - --health-addr
       - 0.0.0.0:8081
+      - --data-root
+      - /data
     environment: *worker-environment
     secrets: *worker-secrets
     volumes: *worker-volumes

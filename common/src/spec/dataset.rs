@@ -100,9 +100,56 @@ impl DatasetSpec {
             ));
         }
         match self.source {
-            DataSource::Synthetic => self.validate_synthetic(),
-            DataSource::Kitti => self.validate_kitti(data_roots),
+            DataSource::Synthetic => self.validate_synthetic()?,
+            DataSource::Kitti => self.validate_kitti()?,
         }
+        self.check_paths(data_roots)
+    }
+
+    /// The dataset's paths, as the coordinator checks them at submission and each worker again, against its
+    /// own roots, before it reads anything: for KITTI the tree and the split files, confined to `data_roots`
+    /// by their real paths (none = no confinement) and present; a synthetic job reads no files, so it may
+    /// name none.
+    pub fn check_paths(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
+        if self.source == DataSource::Synthetic {
+            for (field, set) in [
+                ("dataset.root", self.root.is_some()),
+                ("dataset.train_split", self.train_split.is_some()),
+                ("dataset.val_split", self.val_split.is_some()),
+                ("dataset.test_split", self.test_split.is_some()),
+            ] {
+                if set {
+                    return Err(SpecError::new(
+                        field,
+                        "is only read with source = \"kitti\" (a synthetic job reads no files); remove it",
+                    ));
+                }
+            }
+            return Ok(());
+        }
+        let root = self
+            .root
+            .as_ref()
+            .ok_or_else(|| SpecError::new("dataset.root", "is required for source = \"kitti\""))?;
+        check_path("dataset.root", root, data_roots, true)?;
+        let train = self.train_split.as_ref().ok_or_else(|| {
+            SpecError::new("dataset.train_split", "is required for source = \"kitti\"")
+        })?;
+        for (field, p) in [
+            ("dataset.train_split", Some(train)),
+            ("dataset.val_split", self.val_split.as_ref()),
+            ("dataset.test_split", self.test_split.as_ref()),
+        ] {
+            if let Some(p) = p {
+                let full = if p.is_absolute() {
+                    p.clone()
+                } else {
+                    root.join(p)
+                };
+                check_path(field, &full, data_roots, false)?;
+            }
+        }
+        Ok(())
     }
 
     fn validate_synthetic(&self) -> Result<(), SpecError> {
@@ -130,29 +177,7 @@ impl DatasetSpec {
         Ok(())
     }
 
-    fn validate_kitti(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
-        let root = self
-            .root
-            .as_ref()
-            .ok_or_else(|| SpecError::new("dataset.root", "is required for source = \"kitti\""))?;
-        check_path("dataset.root", root, data_roots, true)?;
-        let train = self.train_split.as_ref().ok_or_else(|| {
-            SpecError::new("dataset.train_split", "is required for source = \"kitti\"")
-        })?;
-        for (field, p) in [
-            ("dataset.train_split", Some(train)),
-            ("dataset.val_split", self.val_split.as_ref()),
-            ("dataset.test_split", self.test_split.as_ref()),
-        ] {
-            if let Some(p) = p {
-                let full = if p.is_absolute() {
-                    p.clone()
-                } else {
-                    root.join(p)
-                };
-                check_path(field, &full, data_roots, false)?;
-            }
-        }
+    fn validate_kitti(&self) -> Result<(), SpecError> {
         if !matches!(self.ext.as_str(), "png" | "jpg") {
             return Err(SpecError::new("dataset.ext", "must be \"png\" or \"jpg\""));
         }

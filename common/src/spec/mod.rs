@@ -18,6 +18,7 @@ pub use branch::{AugmentSpec, BranchSpec};
 pub use dataset::{DataSource, DatasetSpec, SparseKind};
 pub use loss::{DistillVariant, LossSpec, UnsupMode};
 pub use model::{EncoderSpec, ModelSpec};
+pub use paths::{data_roots, DataRootError};
 pub use schedule::ScheduleSpec;
 
 /// Largest spec text accepted, in bytes.
@@ -199,7 +200,8 @@ impl JobSpec {
         toml::to_string_pretty(self).expect("a JobSpec always serialises")
     }
 
-    /// Check every value; `data_roots` confines dataset paths (empty = no confinement, existence still checked).
+    /// Check every value; `data_roots` confines dataset and weight paths by their real paths (empty = no
+    /// confinement, existence still checked; see [`data_roots`]).
     pub fn validate(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
         if self.name.is_empty() || self.name.len() > 128 {
             return Err(SpecError::new("name", "must be 1 to 128 characters"));
@@ -221,6 +223,14 @@ impl JobSpec {
         self.sup.validate(Branch::Sup)?;
         self.unsup.validate(Branch::Unsup)?;
         Ok(())
+    }
+
+    /// Only the paths: the dataset's and the weights', confined to `data_roots` by their real paths (none =
+    /// no confinement) and present. A worker checks a job against its own roots with this before it reads
+    /// anything.
+    pub fn check_paths(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
+        self.dataset.check_paths(data_roots)?;
+        self.model.check_paths(data_roots)
     }
 
     /// Learning rate at `step` under the step decay.

@@ -59,6 +59,12 @@ impl ModelSpec {
         if self.scales == 0 || self.scales > 4 {
             return Err(SpecError::new("model.scales", "must be between 1 and 4"));
         }
+        self.check_paths(data_roots)
+    }
+
+    /// The weights file, confined to `data_roots` by its real path (none = no confinement) and present: what
+    /// the coordinator checks at submission and each worker against its own roots before reading it.
+    pub fn check_paths(&self, data_roots: &[PathBuf]) -> Result<(), SpecError> {
         if let Some(p) = &self.pretrained {
             check_path("model.pretrained", p, data_roots, false)?;
         }

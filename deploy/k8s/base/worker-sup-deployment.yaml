@@ -46,6 +46,9 @@ spec:
             - $(MDD_THREADS)
             - --health-addr
             - 0.0.0.0:8081
+            # A job's dataset and weight paths must resolve under /data here too, or the job is refused.
+            - --data-root
+            - /data
           env:
             # One training thread per CPU of the limit below (rounded up).
             - name: MDD_THREADS

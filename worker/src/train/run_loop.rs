@@ -52,6 +52,14 @@ pub struct TrainArgs {
     /// Serve /healthz and /readyz on this address (off unless given).
     #[arg(long)]
     pub health_addr: Option<SocketAddr>,
+    /// A job's dataset and weight paths must resolve (symlinks followed) under one of these directories, or
+    /// the job is refused before anything is read (repeatable, or MDD_DATA_ROOT as a ':'-separated list);
+    /// without it, under the working directory.
+    #[arg(long = "data-root", env = "MDD_DATA_ROOT", value_delimiter = ':')]
+    pub data_roots: Vec<std::path::PathBuf>,
+    /// Read a job's paths anywhere this worker can (no confinement: only for your own jobs).
+    #[arg(long, conflicts_with = "data_roots")]
+    pub any_data_path: bool,
 }
 
 /// Run the worker until SIGINT/SIGTERM.
@@ -96,6 +104,14 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
         tracing::warn!("no service token ({TOKEN_ENV} or {TOKEN_FILE_ENV}): a coordinator that requires one will refuse this worker");
     }
     let client = CoordinatorClient::new(&args.coordinator, token, args.tls_ca.as_deref())?;
+    let data_roots = Arc::new(
+        mdd_common::spec::data_roots(&args.data_roots, args.any_data_path)
+            .context("this worker's data roots")?,
+    );
+    match data_roots.as_slice() {
+        [] => tracing::warn!("--any-data-path: jobs may name any file this worker can read"),
+        roots => tracing::info!(?roots, "job paths are confined to these data roots"),
+    }
     let readiness = Readiness::default();
     if let Some(addr) = args.health_addr {
         health::spawn(addr, readiness.clone()).await?;
@@ -154,7 +170,7 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
                 }
                 Ok(r) => match r.action {
                     Some(Action::Assign(a)) if current.is_none() => {
-                        current = Some(start(&client, &handle, branch, &device, a)?);
+                        current = Some(start(&client, &handle, branch, &device, &data_roots, a)?);
                     }
                     Some(Action::Assign(a)) => {
                         tracing::warn!(assignment = %a.assignment_id, "assigned while still busy; ignored");
@@ -202,6 +218,7 @@ fn start(
     handle: &Handle,
     branch: Branch,
     device: &Device,
+    data_roots: &Arc<Vec<std::path::PathBuf>>,
     a: pb::Assignment,
 ) -> anyhow::Result<Running> {
     tracing::info!(assignment = %a.assignment_id, job = %a.job_id, start_step = a.start_step, checkpoint = %a.checkpoint_id, "assignment received");
@@ -212,6 +229,7 @@ fn start(
         runtime: handle.clone(),
         branch,
         device: device.clone(),
+        data_roots: data_roots.clone(),
         stop: Stop {
             cancel: cancel_rx,
             aborted: Arc::default(),
@@ -241,6 +259,8 @@ struct Assignment {
     runtime: Handle,
     branch: Branch,
     device: Device,
+    /// Where the job's paths may lead (empty: anywhere).
+    data_roots: Arc<Vec<std::path::PathBuf>>,
     stop: Stop,
     step: Arc<AtomicU64>,
     assignment_id: String,
@@ -310,6 +330,9 @@ impl Assignment {
 
     fn train(&self) -> anyhow::Result<Outcome> {
         let spec = JobSpec::from_toml(&self.spec_toml).context("the assignment's job spec")?;
+        // This worker's own data roots, before anything is read.
+        spec.check_paths(&self.data_roots)
+            .context("this worker refuses the job's paths (its --data-root)")?;
         let s = &spec.schedule;
         let data = open_job_data(&spec, self.branch).context("opening the job's data")?;
         let mut trainer =
