@@ -4,12 +4,14 @@
 //!   rendezvous, checkpoints, the live view for the dashboard, events).
 //! - [`grpc`]: the job and worker services, authentication, rate limiting and the wire conversions.
 //! - [`store`]: the `Store` trait, its sled implementation, the persisted records and checkpoint blobs.
-//! - [`http`] and [`dashboard`]: probes, pages, JSON API and Prometheus metrics.
+//! - [`http`] and [`dashboard`]: probes, pages, JSON API and Prometheus metrics; [`dashboard_access`]: who may
+//!   read them (login or anonymous) and the security headers of every response.
 //! - [`sweep`]: sweep files and their reports; [`commands`]: `serve`, the client commands, `demo`, `sweep`,
 //!   `bench-exchange`.
 
 pub mod commands;
 pub mod dashboard;
+pub mod dashboard_access;
 pub mod error;
 pub mod grpc;
 pub mod http;

@@ -5,6 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_common::spec::Branch;
 use mdd_coordinator::commands::{bench_exchange, client as client_commands, demo, serve};
+use mdd_coordinator::dashboard_access::{DashboardAccess, LoginSettings};
 use mdd_coordinator::grpc::auth::RequireToken;
 use mdd_coordinator::grpc::rate_limit;
 use mdd_coordinator::state;
@@ -117,9 +118,14 @@ struct ServeArgs {
     /// Directory of the store and the checkpoint blobs.
     #[arg(long, default_value = "coordinator-data")]
     data_dir: PathBuf,
-    /// Dataset paths in job specs must lie under one of these (repeatable; none = any existing path).
+    /// Dataset and weight paths of job specs must resolve (symlinks followed) under one of these directories
+    /// (repeatable); without it, under the working directory.
     #[arg(long = "data-root")]
     data_roots: Vec<PathBuf>,
+    /// Accept dataset and weight paths anywhere this machine can read (no confinement; only on a machine you
+    /// alone use: a job can then name any file).
+    #[arg(long, conflicts_with = "data_roots")]
+    any_data_path: bool,
     /// Serve without the bearer token (MDD_TOKEN / MDD_TOKEN_FILE): only on a machine you alone use.
     #[arg(long)]
     no_auth: bool,
@@ -138,6 +144,52 @@ struct ServeArgs {
     /// Requests each gRPC connection may make at once above --max-rps.
     #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
     max_burst: u32,
+    #[command(flatten)]
+    dashboard: DashboardArgs,
+}
+
+/// Who may read the dashboard (pages, JSON, images, `/metrics`): by default whoever logs in with the
+/// service token (or the dashboard token); `/healthz` and `/readyz` stay open.
+#[derive(Args, Debug)]
+struct DashboardArgs {
+    /// Serve the dashboard read-only to anyone who reaches --http-addr, without a login.
+    #[arg(long, conflicts_with = "dashboard_token_file")]
+    dashboard_anonymous: bool,
+    /// A file holding a separate token for the dashboard (read-only: it opens no gRPC call); without it the
+    /// dashboard's login takes the service token.
+    #[arg(long, env = "MDD_DASHBOARD_TOKEN_FILE")]
+    dashboard_token_file: Option<PathBuf>,
+    /// Mark the session cookie Secure (when a TLS proxy serves the dashboard over HTTPS).
+    #[arg(long)]
+    dashboard_secure_cookie: bool,
+    /// Serve /metrics without credentials (for a Prometheus that sends no bearer token).
+    #[arg(long)]
+    metrics_anonymous: bool,
+}
+
+impl DashboardArgs {
+    /// The access the flags ask for; `service` is the gRPC token (None with --no-auth).
+    fn access(&self, service: Option<&Token>) -> anyhow::Result<DashboardAccess> {
+        if self.dashboard_anonymous {
+            return Ok(DashboardAccess::Anonymous);
+        }
+        let token = match (&self.dashboard_token_file, service) {
+            (Some(path), _) => Token::from_file(path)
+                .with_context(|| format!("--dashboard-token-file {}", path.display()))?,
+            (None, Some(t)) => t.clone(),
+            (None, None) => {
+                tracing::warn!(
+                    "--no-auth and no --dashboard-token-file: the dashboard is anonymous too"
+                );
+                return Ok(DashboardAccess::Anonymous);
+            }
+        };
+        Ok(DashboardAccess::Login(LoginSettings {
+            token,
+            secure_cookie: self.dashboard_secure_cookie,
+            metrics_anonymous: self.metrics_anonymous,
+        }))
+    }
 }
 
 /// `500ms`, `15s`, `2m`, or plain seconds.
@@ -183,9 +235,14 @@ fn main() -> anyhow::Result<()> {
     rt.block_on(async move {
         match cli.command {
             Command::Serve(a) => {
+                let data_roots = mdd_common::spec::data_roots(&a.data_roots, a.any_data_path)?;
+                match data_roots.as_slice() {
+                    [] => tracing::warn!("--any-data-path: jobs may name any file this machine can read"),
+                    roots => tracing::info!(?roots, "job paths are confined to these data roots"),
+                }
                 let config = state::Config {
                     data_dir: a.data_dir,
-                    data_roots: a.data_roots,
+                    data_roots,
                     heartbeat_timeout: a.heartbeat_timeout,
                 };
                 let token = Token::from_env().context("reading the service token")?;
@@ -197,7 +254,9 @@ fn main() -> anyhow::Result<()> {
                     ),
                     (t, _) => t,
                 };
+                let dashboard = a.dashboard.access(token.as_ref())?;
                 let options = serve::ServeOptions {
+                    dashboard,
                     tls: a
                         .tls_cert
                         .zip(a.tls_key)

@@ -224,6 +224,39 @@ impl Browser {
         )
     }
 
+    /// Open `path` on the dashboard at `http`, log in with `token` on the login page it sends the browser
+    /// to, and wait until `path` has loaded again, now logged in.
+    pub fn log_in(
+        &mut self,
+        http: std::net::SocketAddr,
+        token: &str,
+        path: &str,
+    ) -> anyhow::Result<()> {
+        self.navigate(&format!("http://{http}{path}"))?;
+        let at = self.eval("location.pathname")?;
+        anyhow::ensure!(
+            at == "/login",
+            "{path} did not ask for a login (at {at}); is the dashboard anonymous?"
+        );
+        let submit = format!(
+            "document.getElementById('token').value = {}; document.getElementById('login').submit(); true",
+            serde_json::to_string(token)?
+        );
+        match self.eval(&submit) {
+            Ok(_) => {}
+            Err(e) if is_navigation(&e) => {}
+            Err(e) => return Err(e),
+        }
+        self.wait_until(
+            &format!("{path} after the login"),
+            Duration::from_secs(30),
+            &format!(
+                "location.pathname + location.search === {} && document.readyState === 'complete'",
+                serde_json::to_string(path)?
+            ),
+        )
+    }
+
     /// Poll a JavaScript condition until it is true.
     pub fn wait_until(
         &mut self,

@@ -150,23 +150,76 @@ impl Drop for Proc {
     }
 }
 
-/// `GET path` over plain HTTP/1.0: (status code, body).
+/// `GET path` over plain HTTP/1.0 as a logged-in client (the cluster's token as a bearer header, which the
+/// dashboard takes as a login and the workers' health endpoints ignore): (status code, body).
 pub fn http_get(addr: SocketAddr, path: &str) -> anyhow::Result<(u16, String)> {
+    let auth = format!("Bearer {TEST_TOKEN}");
+    let r = http_request(addr, "GET", path, &[("Authorization", auth.as_str())], "")?;
+    Ok((r.code, r.body))
+}
+
+/// An HTTP response: status code, headers (names lower-cased) and body.
+#[derive(Debug)]
+pub struct HttpResponse {
+    pub code: u16,
+    pub headers: Vec<(String, String)>,
+    pub body: String,
+}
+
+impl HttpResponse {
+    /// The first header called `name` (any case).
+    pub fn header(&self, name: &str) -> Option<&str> {
+        let name = name.to_ascii_lowercase();
+        self.headers
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// `METHOD path` over plain HTTP/1.0 with these headers and body (a form body gets its content type from
+/// the caller), without credentials unless the headers carry them.
+pub fn http_request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> anyhow::Result<HttpResponse> {
     let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2))?;
     s.set_read_timeout(Some(Duration::from_secs(5)))?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n")?;
-    let mut resp = String::new();
-    s.read_to_string(&mut resp)?;
-    let code = resp
-        .split_whitespace()
-        .nth(1)
+    let mut req = format!("{method} {path} HTTP/1.0\r\nHost: {addr}\r\n");
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    if !body.is_empty() {
+        req.push_str(&format!("Content-Length: {}\r\n", body.len()));
+    }
+    req.push_str("\r\n");
+    req.push_str(body);
+    s.write_all(req.as_bytes())?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw)?;
+    let resp = String::from_utf8_lossy(&raw).to_string();
+    let (head, body) = resp
+        .split_once("\r\n\r\n")
+        .map(|(h, b)| (h.to_string(), b.to_string()))
+        .unwrap_or((resp.clone(), String::new()));
+    let mut lines = head.lines();
+    let code = lines
+        .next()
+        .and_then(|l| l.split_whitespace().nth(1))
         .and_then(|c| c.parse().ok())
         .with_context(|| format!("not an HTTP response: {resp:?}"))?;
-    let body = resp
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_string())
-        .unwrap_or_default();
-    Ok((code, body))
+    let headers = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    Ok(HttpResponse {
+        code,
+        headers,
+        body,
+    })
 }
 
 /// Poll until `f` returns Some, or fail after `timeout` with `what`.
@@ -305,6 +358,11 @@ impl Cluster {
 
     /// Start a worker of `branch` ("sup" or "unsup") on one thread and wait until it has registered.
     pub fn add_worker(&mut self, branch: &str) -> anyhow::Result<usize> {
+        self.add_worker_with(branch, &[])
+    }
+
+    /// [`Cluster::add_worker`] with more `worker` arguments (`--data-root`, ...).
+    pub fn add_worker_with(&mut self, branch: &str, extra: &[String]) -> anyhow::Result<usize> {
         let health = free_addr();
         let n = self.workers.len();
         let mut args: Vec<String> = [
@@ -323,6 +381,7 @@ impl Cluster {
         if let Some(ca) = &self.setup.tls_ca {
             args.extend(["--tls-ca".to_string(), ca.display().to_string()]);
         }
+        args.extend(extra.iter().cloned());
         let p = Proc::spawn(
             &format!("worker-{n}-{branch}"),
             &binary("worker")?,

@@ -2,8 +2,8 @@
 //!
 //! - `/metrics` parses as Prometheus text and holds the series the dashboard promises (while running and at
 //!   the end), and the JSON API serves the job's rows and pictures;
-//! - a headless Chromium (Debian's `chromium`, installed by `deploy/ci-tools.sh`) opens the job page while the
-//!   job runs: the loss curves are drawn in both branches' colours, the five pictures of the latest sample
+//! - a headless Chromium (Debian's `chromium`, installed by `deploy/ci-tools.sh`) logs in on the login page
+//!   and opens the job page while the job runs (no page trips the Content-Security-Policy): the loss curves are drawn in both branches' colours, the five pictures of the latest sample
 //!   have the right sizes and content, new metric points arrive without a reload, and the final row arrives
 //!   live. Screenshots of every page on a laptop (1366×768) and a phone (390×844) go to
 //!   `target/dashboard-screenshots/`.
@@ -88,12 +88,18 @@ fn kind_of(series: &Series, name: &str) -> Option<Type> {
     series.iter().find(|(n, ..)| n == name).map(|(_, k, ..)| *k)
 }
 
-/// `GET path` as bytes: (status line and headers, body).
+/// `GET path` as bytes, logged in with the cluster's token: (status line and headers, body).
 fn get_bytes(cluster: &Cluster, path: &str) -> (String, Vec<u8>) {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(cluster.http).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {}\r\n\r\n", cluster.http).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.0\r\nHost: {}\r\nAuthorization: Bearer {}\r\n\r\n",
+        cluster.http,
+        mdd_e2e::TEST_TOKEN
+    )
+    .unwrap();
     let mut all = Vec::new();
     s.read_to_end(&mut all).unwrap();
     let split = all
@@ -297,11 +303,15 @@ fn check_api_rows(cluster: &Cluster, id: &str) {
             head.starts_with("HTTP/1.1 200") || head.starts_with("HTTP/1.0 200"),
             "{url}: {head}"
         );
-        assert!(
-            head.to_ascii_lowercase()
-                .contains("content-type: image/png"),
-            "{url}: {head}"
-        );
+        let head = head.to_ascii_lowercase();
+        assert!(head.contains("content-type: image/png"), "{url}: {head}");
+        for h in [
+            "content-security-policy: default-src 'none'",
+            "x-content-type-options: nosniff",
+            "x-frame-options: deny",
+        ] {
+            assert!(head.contains(h), "{url}: no {h}: {head}");
+        }
         assert_eq!(png_size(&png), (want.0 as u32, want.1 as u32), "{url}");
     }
     let (code, body) = http_get(
@@ -386,7 +396,14 @@ fn check_api_at_the_end(cluster: &Cluster, id: &str, baseline: &str) {
     assert_eq!(overview["workers"].as_array().unwrap().len(), 2);
 }
 
+/// Records the page's Content-Security-Policy violations in `window.__csp` (on every new document).
+const CSP_LISTENER: &str = "window.__csp = []; document.addEventListener('securitypolicyviolation', \
+    (e) => window.__csp.push(`${e.violatedDirective} ${e.blockedURI} ${e.sourceFile}:${e.lineNumber}`));";
+
 fn shoot(b: &mut mdd_e2e::cdp::Browser, dir: &Path, name: &str, want: (u32, u32)) {
+    // Nothing the page needs is blocked by the coordinator's Content-Security-Policy.
+    let violations = b.eval("window.__csp").unwrap();
+    assert_eq!(violations, serde_json::json!([]), "{name}: CSP violations");
     let png = b
         .screenshot(&dir.join(format!("{name}.png")), false)
         .unwrap();
@@ -638,6 +655,13 @@ fn the_dashboard_follows_a_running_job_live() {
         );
     }
     let mut browser = chromium.map(|c| mdd_e2e::cdp::Browser::launch(&c).unwrap());
+    if let Some(b) = browser.as_mut() {
+        b.call(
+            "Page.addScriptToEvaluateOnNewDocument",
+            serde_json::json!({ "source": CSP_LISTENER }),
+        )
+        .unwrap();
+    }
     let dir = screenshot_dir();
     let id = cluster.submit(&tiny_spec("dash-live", STEPS, 8)).unwrap();
     // A Monodepth2-style baseline for the comparison: queued behind the mutual job, then on the unsup worker.
@@ -648,7 +672,8 @@ fn the_dashboard_follows_a_running_job_live() {
     // The page opens before the first step, so everything it shows later arrives live.
     if let Some(b) = browser.as_mut() {
         b.set_viewport(1366, 768, 1.0, false).unwrap();
-        b.navigate(&format!("http://{}/jobs/{id}", cluster.http))
+        // The dashboard asks for a login; the token opens it.
+        b.log_in(cluster.http, mdd_e2e::TEST_TOKEN, &format!("/jobs/{id}"))
             .unwrap();
         b.eval("window.__sameDocument = true").unwrap();
     }

@@ -78,6 +78,17 @@ fn compose_file_follows_the_compose_spec_and_wires_secret_volume_ports_and_healt
             assert_eq!(host_of(url), "coordinator", "{name} dials {url}");
             assert_eq!(port_of(url), grpc_port, "{name} dials {url}");
         }
+        // Every process confines job paths to the read-only data mount; the dashboard is not anonymous.
+        let root = flag_value(&args, "--data-root")
+            .unwrap_or_else(|| panic!("{name} has no --data-root: a job could name any file"));
+        let mounts = strings(&service["volumes"], "volumes");
+        assert!(
+            mounts.iter().any(|m| m.ends_with(&format!(":{root}:ro"))),
+            "{name}: --data-root {root} is not a read-only mount: {mounts:?}"
+        );
+        for open in ["--dashboard-anonymous", "--no-auth", "--any-data-path"] {
+            assert!(!args.iter().any(|a| a == open), "{name} runs with {open}");
+        }
         let test = strings(&service["healthcheck"]["test"], "healthcheck.test");
         let url = test
             .iter()

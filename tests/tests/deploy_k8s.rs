@@ -247,6 +247,38 @@ fn workloads_are_wired_to_each_other_the_token_and_their_volumes() {
 }
 
 #[test]
+fn the_dashboard_asks_for_the_token_and_every_workload_keeps_to_the_data_volume() {
+    let docs: Vec<Value> = base_manifests().into_iter().map(|(_, d)| d).collect();
+    let coordinator = find(&docs, "StatefulSet", "mdd-coordinator");
+    let args = strings(&containers(coordinator)[0]["args"], "coordinator args");
+    // The coordinator listens on all interfaces: its dashboard must not be anonymous, nor serve without the
+    // token.
+    for open in ["--dashboard-anonymous", "--no-auth", "--any-data-path"] {
+        assert!(
+            !args.iter().any(|a| a == open),
+            "the coordinator runs with {open}"
+        );
+    }
+    for w in docs.iter().filter(|d| is_workload(d)) {
+        for c in containers(w) {
+            let args = strings(&c["args"], "args");
+            let who = format!("{} container {:?}", name_of(w), c["name"]);
+            let root = flag_value(&args, "--data-root")
+                .unwrap_or_else(|| panic!("{who} has no --data-root: a job could name any file"));
+            let mount = seq_of(&c["volumeMounts"], "volumeMounts")
+                .iter()
+                .find(|m| m["mountPath"].as_str() == Some(root))
+                .unwrap_or_else(|| panic!("{who}: --data-root {root} is not a mounted volume"));
+            assert_eq!(mount["readOnly"].as_bool(), Some(true), "{who}");
+            assert!(
+                !K8S_TOKEN_FILE.starts_with(&format!("{root}/")),
+                "{who}: the token lies under the data root"
+            );
+        }
+    }
+}
+
+#[test]
 fn the_two_worker_deployments_differ_only_in_their_branch() {
     let base = k8s_dir().join("base");
     let sup = read(&base.join("worker-sup-deployment.yaml"));

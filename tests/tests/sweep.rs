@@ -217,7 +217,7 @@ fn one_submission_queues_a_sweep_spread_over_the_pool_and_summarised_per_row() {
     // summary, one line per row and branch, each metric as mean ± sd.
     if let Some(chromium) = mdd_e2e::cdp::find_chromium() {
         let mut b = mdd_e2e::cdp::Browser::launch(&chromium).unwrap();
-        b.navigate(&format!("http://{}/compare?sweep=e2e-abl", cluster.http))
+        b.log_in(cluster.http, mdd_e2e::TEST_TOKEN, "/compare?sweep=e2e-abl")
             .unwrap();
         b.wait_until(
             "the sweep summary",

@@ -5,6 +5,7 @@
 
 use crate::commands::client::{self, branch_name, state_name};
 use crate::commands::serve;
+use crate::dashboard_access::{DashboardAccess, LoginSettings};
 use crate::grpc::auth::RequireToken;
 use crate::state::Config;
 use anyhow::{bail, Context};
@@ -94,8 +95,10 @@ pub(crate) fn spawn_worker(
     token: &Token,
 ) -> anyhow::Result<Child> {
     let mut cmd = Command::new(bin);
+    // The local coordinator accepts any path (the user's own job files on one machine): so do its workers.
     cmd.args(["--branch", branch, "--coordinator", url, "--threads"])
         .arg(threads.to_string())
+        .arg("--any-data-path")
         .env_remove(TOKEN_FILE_ENV)
         .env(TOKEN_ENV, token.expose());
     if std::env::var_os("RUST_LOG").is_none() {
@@ -117,6 +120,8 @@ pub(crate) struct Local {
     /// Where a random token was written (`DATA_DIR/token`, owner-only), so that client commands can reach
     /// this coordinator with `MDD_TOKEN_FILE`; `None` when the token came from the environment.
     pub token_file: Option<PathBuf>,
+    /// How the dashboard is reached, for the banner: anonymous on loopback, else a login with the token.
+    pub dashboard_note: String,
 }
 
 impl Local {
@@ -143,11 +148,27 @@ pub(crate) async fn start_local(
         Some(t) => (t, false),
         None => (Token::random(), true),
     };
-    let running = serve::start(
+    // On loopback the dashboard stays anonymous (only this machine reaches it); on any other address it
+    // asks for the token.
+    let dashboard = if http_addr.ip().is_loopback() {
+        DashboardAccess::Anonymous
+    } else {
+        DashboardAccess::Login(LoginSettings {
+            token: token.clone(),
+            secure_cookie: false,
+            metrics_anonymous: false,
+        })
+    };
+    let options = serve::ServeOptions {
+        dashboard: dashboard.clone(),
+        ..serve::ServeOptions::default()
+    };
+    let running = serve::start_with(
         config,
         grpc_addr,
         http_addr,
         RequireToken::new(Some(token.clone())),
+        options,
     )
     .await?;
     let token_file = if generated {
@@ -155,12 +176,18 @@ pub(crate) async fn start_local(
     } else {
         None
     };
+    let dashboard_note = match (&dashboard, &token_file) {
+        (DashboardAccess::Anonymous, _) => "(anonymous: loopback only)".to_string(),
+        (_, Some(p)) => format!("(log in with the token in {})", p.display()),
+        (_, None) => format!("(log in with the token of {TOKEN_ENV} / {TOKEN_FILE_ENV})"),
+    };
     let url = format!("http://{}", running.grpc_addr);
     Ok(Local {
         running,
         url,
         token,
         token_file,
+        dashboard_note,
     })
 }
 
@@ -199,8 +226,8 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     let local = start_local(&args.data_dir, args.grpc_addr, args.http_addr).await?;
     let (url, token) = (local.url.clone(), local.token.clone());
     println!(
-        "coordinator: gRPC on {url}, dashboard on http://{}/",
-        local.running.http_addr
+        "coordinator: gRPC on {url}, dashboard on http://{}/ {}",
+        local.running.http_addr, local.dashboard_note
     );
     let mut workers = Workers(vec![
         (

@@ -3,6 +3,7 @@
 //! and key are given, and every connection's request rate is limited (a token bucket per connection).
 
 use crate::dashboard::Dashboard;
+use crate::dashboard_access::DashboardAccess;
 use crate::grpc::auth::RequireToken;
 use crate::grpc::job_service::JobApi;
 use crate::grpc::rate_limit::{PerConnectionLimit, RateLimit};
@@ -39,6 +40,8 @@ pub struct ServeOptions {
     /// None = plaintext.
     pub tls: Option<TlsFiles>,
     pub rate_limit: RateLimit,
+    /// Who may read the dashboard (default: anyone; `coordinator serve` asks for a login unless told).
+    pub dashboard: DashboardAccess,
 }
 
 /// A coordinator running in this process.
@@ -179,7 +182,10 @@ pub async fn start_with(
 
     let (dashboard, dashboard_feed) = Dashboard::start(core.clone(), stop_rx.clone());
     tasks.push(dashboard_feed);
-    let app = http::router(core.clone(), &dashboard);
+    let app = http::router(core.clone(), &dashboard, &options.dashboard);
+    if options.dashboard == DashboardAccess::Anonymous && !http_addr.ip().is_loopback() {
+        tracing::warn!(%http_addr, "the dashboard is anonymous on a non-loopback address: anyone who reaches it reads every job's spec, errors, workers and images");
+    }
     let http_stop = stop_rx.clone();
     tasks.push(tokio::spawn(async move {
         axum::serve(http_listener, app)
@@ -188,7 +194,7 @@ pub async fn start_with(
             .context("the HTTP server failed")
     }));
 
-    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), tls = options.tls.is_some(), max_rps = limit.max_rps, max_burst = limit.max_burst, "coordinator serving");
+    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), tls = options.tls.is_some(), max_rps = limit.max_rps, max_burst = limit.max_burst, dashboard = options.dashboard.describe(), "coordinator serving");
     Ok(Running {
         core,
         grpc_addr,

@@ -61,6 +61,7 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
         running,
         url,
         token,
+        dashboard_note,
         ..
     } = local;
     let mut workers = Workers(Vec::new());
@@ -78,14 +79,15 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
         .into_inner();
     let ids: BTreeSet<String> = submitted.job_ids.iter().cloned().collect();
     println!(
-        "sweep {}: {} rows × {} seeds = {} jobs on {} worker pair(s); dashboard: http://{}/compare?sweep={}",
+        "sweep {}: {} rows × {} seeds = {} jobs on {} worker pair(s); dashboard: http://{}/compare?sweep={} {}",
         submitted.sweep,
         sweep.rows.len(),
         sweep.seeds.len(),
         ids.len(),
         args.pairs,
         running.http_addr,
-        submitted.sweep
+        submitted.sweep,
+        dashboard_note
     );
 
     let started = Instant::now();

@@ -20,6 +20,8 @@ spec:
       labels:
         app.kubernetes.io/name: mdd
         app.kubernetes.io/component: coordinator
+      # /metrics, like the dashboard, needs the token (the Secret mdd-token) as a bearer header: give the
+      # Prometheus job `authorization: {credentials_file: ...}`, or add --metrics-anonymous to the args.
       annotations:
         prometheus.io/scrape: "true"
         prometheus.io/port: "8080"
