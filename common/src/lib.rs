@@ -20,5 +20,6 @@ pub mod peer;
 pub mod predict;
 pub mod pretrained;
 pub mod spec;
+pub mod torch_pth;
 pub mod train;
 pub mod viz;

@@ -1,7 +1,7 @@
 //! Importing torchvision's ImageNet ResNet18 weights into an encoder (`model.pretrained` in the job spec).
 //!
 //! The file is a torchvision state dict, either converted to `.safetensors` or as torch saved it (`.pth`, the
-//! zip layout of `torch.save` since PyTorch 1.6). Its names are torchvision's (`conv1.weight`, `bn1.running_var`,
+//! zip layout of `torch.save` since PyTorch 1.6 or the legacy format before it; see [`crate::torch_pth`]). Its names are torchvision's (`conv1.weight`, `bn1.running_var`,
 //! `layer2.0.downsample.0.weight`, ...), which are the names of our [`ResnetEncoder`](crate::model::ResnetEncoder)
 //! under its prefix (`encoder.` for the depth network, `pose_encoder.` for the pose network). The classifier
 //! (`fc.*`) and BatchNorm's `num_batches_tracked` counters are ignored; every other tensor of the file must have a
@@ -132,17 +132,14 @@ pub fn read_state_dict(path: &Path) -> Result<HashMap<String, Tensor>, Pretraine
         Some("safetensors") => {
             candle_core::safetensors::load(path, &Device::Cpu).map_err(read_err)?
         }
-        Some("pth") | Some("pt") => {
-            let mut all = candle_core::pickle::read_all(path).map_err(read_err)?;
-            // Training checkpoints often wrap the weights: {"state_dict": {...}} or {"model": {...}}.
-            for key in ["state_dict", "model"] {
-                if !all.is_empty() {
-                    break;
-                }
-                all = candle_core::pickle::read_all_with_key(path, Some(key)).unwrap_or_default();
-            }
-            all.into_iter().collect()
-        }
+        Some("pth") | Some("pt") => crate::torch_pth::read_state_dict(path)
+            .map_err(|e| PretrainedError::Read {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?
+            .tensors()
+            .map(|(n, t)| (n.to_string(), t.clone()))
+            .collect(),
         _ => {
             return Err(PretrainedError::UnknownFormat {
                 path: path.to_path_buf(),
