@@ -13,6 +13,7 @@ pub mod job;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod monodepth2;
 pub mod npy;
 pub mod ops;
 pub mod optim;

@@ -89,7 +89,7 @@ enum Command {
         #[command(flatten)]
         conn: Connection,
     },
-    /// Download a branch's newest checkpoint (weights, safetensors).
+    /// Download a branch's newest checkpoint (weights, safetensors), or write it as Monodepth2's model files.
     Export {
         job: String,
         #[arg(long, default_value = "unsup")]
@@ -97,6 +97,11 @@ enum Command {
         /// A specific checkpoint step instead of the newest.
         #[arg(long)]
         step: Option<u64>,
+        /// `checkpoint`: the branch checkpoint as one file; `monodepth2`: a folder with encoder.pth, depth.pth
+        /// and uncertainty.pth (and the pose files) as Monodepth2's trainer.save_model writes them.
+        #[arg(long, value_enum, default_value = "checkpoint")]
+        format: client_commands::ExportFormat,
+        /// The checkpoint file, or the folder for `--format monodepth2`.
         #[arg(short, long)]
         output: PathBuf,
         #[command(flatten)]
@@ -227,9 +232,13 @@ fn main() -> anyhow::Result<()> {
                 job,
                 branch,
                 step,
+                format,
                 output,
                 conn,
-            } => client_commands::export(&conn.coordinator, &job, branch, step, &output).await,
+            } => {
+                client_commands::export(&conn.coordinator, &job, branch, step, format, &output)
+                    .await
+            }
             Command::Demo(a) => demo::run(a).await,
             Command::Defaults => {
                 print!("{}", mdd_common::spec::JobSpec::default().to_toml());

@@ -34,6 +34,8 @@ enum Command {
     Eval(commands::eval::EvalArgs),
     /// Depth and uncertainty maps for your own images, at their own resolution.
     Predict(commands::predict::PredictArgs),
+    /// A checkpoint as Monodepth2's model files (encoder.pth, depth.pth, uncertainty.pth).
+    Export(commands::export::ExportArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -57,6 +59,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Bench(args)) => commands::bench::run(&args),
         Some(Command::Eval(args)) => commands::eval::run(&args),
         Some(Command::Predict(args)) => commands::predict::run(&args),
+        Some(Command::Export(args)) => commands::export::run(&args),
         None => run_loop::run(&cli.train),
     }
 }

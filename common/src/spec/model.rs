@@ -22,6 +22,9 @@ pub struct ModelSpec {
     pub scales: usize,
     /// Optional torchvision ResNet18 ImageNet weights (`.safetensors` or `.pth`).
     pub pretrained: Option<PathBuf>,
+    /// Optional Monodepth2 model folder (`encoder.pth` + `depth.pth`, as its `trainer.save_model` writes them)
+    /// that initialises both branches' depth networks (the log σ decoder stays fresh).
+    pub init_monodepth2: Option<PathBuf>,
 }
 
 impl Default for ModelSpec {
@@ -34,6 +37,7 @@ impl Default for ModelSpec {
             max_depth: 100.0,
             scales: 4,
             pretrained: None,
+            init_monodepth2: None,
         }
     }
 }
@@ -61,6 +65,21 @@ impl ModelSpec {
         }
         if let Some(p) = &self.pretrained {
             check_path("model.pretrained", p, data_roots, false)?;
+        }
+        if let Some(dir) = &self.init_monodepth2 {
+            const FIELD: &str = "model.init_monodepth2";
+            if self.pretrained.is_some() {
+                return Err(SpecError::new(
+                    FIELD,
+                    "a Monodepth2 model already holds the encoder's weights; drop model.pretrained",
+                ));
+            }
+            crate::monodepth2::check_architecture(self)
+                .map_err(|(field, why)| SpecError::new(FIELD, format!("needs {field} = {why}")))?;
+            check_path(FIELD, dir, data_roots, true)?;
+            for file in ["encoder.pth", "depth.pth"] {
+                check_path(FIELD, &dir.join(file), data_roots, false)?;
+            }
         }
         Ok(())
     }

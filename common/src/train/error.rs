@@ -1,9 +1,11 @@
 //! What can go wrong training a branch, one variant per cause: a bad batch, the data, the exchange with the
-//! other branch, checkpoints, the pretrained encoder weights, non-finite losses, evaluation, the thumbnail.
+//! other branch, checkpoints, the pretrained encoder weights, the Monodepth2 initialisation, non-finite
+//! losses, evaluation, the thumbnail.
 
 use crate::checkpoint::CheckpointError;
 use crate::data::DataError;
 use crate::evaluate::EvalError;
+use crate::monodepth2::Monodepth2Error;
 use crate::peer::PeerError;
 use crate::pretrained::PretrainedError;
 use crate::viz::VizError;
@@ -26,6 +28,9 @@ pub enum TrainError {
         #[source]
         source: Box<PretrainedError>,
     },
+    /// The spec's `model.init_monodepth2` model files could not be loaded into the networks.
+    #[error("model.init_monodepth2: {0}")]
+    Monodepth2(Box<Monodepth2Error>),
     #[error("{count} steps had a non-finite loss (limit {limit}); last at step {step}: {terms}")]
     NonFinite {
         count: u32,

@@ -74,6 +74,10 @@ impl BranchTrainer {
                 })?;
             }
         }
+        if let Some(dir) = &spec.model.init_monodepth2 {
+            crate::monodepth2::load_monodepth2(&vars, dir, pose.is_some())
+                .map_err(|e| TrainError::Monodepth2(Box::new(e)))?;
+        }
         let s = &spec.schedule;
         let adam = Adam::new(checkpoint_state::trainable(&vars), s.beta1, s.beta2, s.eps)?;
         let grid = pixel_grid(spec.dataset.height, spec.dataset.width, DTYPE, device)?;

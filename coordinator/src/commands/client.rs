@@ -311,12 +311,23 @@ pub async fn cancel(url: &str, job_id: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Download a branch's checkpoint (the newest, or the one at `step`), verify it and write it atomically.
+/// What `export` writes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExportFormat {
+    /// The branch checkpoint itself (safetensors), for `worker eval`/`predict` and resuming.
+    Checkpoint,
+    /// Monodepth2's model folder (`mdd_common::monodepth2::export`).
+    Monodepth2,
+}
+
+/// Download a branch's checkpoint (the newest, or the one at `step`), verify it and write it atomically, or
+/// as Monodepth2's model files into the folder `output`.
 pub async fn export(
     url: &str,
     job_id: &str,
     branch: Branch,
     step: Option<u64>,
+    format: ExportFormat,
     output: &Path,
 ) -> anyhow::Result<()> {
     let mut c = connect(url).await?;
@@ -347,6 +358,24 @@ pub async fn export(
             info.size_bytes,
             info.sha256
         );
+    }
+    if format == ExportFormat::Monodepth2 {
+        let files =
+            mdd_common::monodepth2::export_checkpoint(&bytes, output).with_context(|| {
+                format!("writing the {branch} branch of {job_id} as Monodepth2 model files")
+            })?;
+        println!(
+            "{}: {} branch of {job_id} at step {} as Monodepth2 model files ({})",
+            output.display(),
+            branch,
+            info.step,
+            files
+                .iter()
+                .filter_map(|f| f.file_name()?.to_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
     }
     let dir = output
         .parent()
