@@ -7,10 +7,15 @@
 //! (OpenCV `INTER_LINEAR`, as Monodepth2 upsamples with `align_corners = False`). Depth is then
 //! `disp_to_depth` of the full-size disparity: interpolating the disparity, not the depth, as Monodepth2 does.
 //!
-//! [`write_prediction`] writes, for an input named `STEM.ext`:
-//! `STEM_depth.npy` (float32 H×W metres), `STEM_depth.png` (uint16, value/256 m: KITTI's convention, 0 where
-//! the depth does not fit), `STEM_depth_magma.png` (Monodepth2's colourised disparity), `STEM_uncertainty.npy`
-//! (float32 H×W log σ) and `STEM_uncertainty_hot.png` (log σ coloured hot, min to max).
+//! [`write_prediction`] writes, for an input named `STEM.ext`, first the files Monodepth2's `test_simple.py`
+//! writes, under its names and with its content:
+//! `STEM_disp.npy` (float32 1×1×h×w, the scaled disparity `disp_to_depth` gives, at the network's resolution),
+//! `STEM_depth.npy` (float32 1×1×h×w depth in metres at the network's resolution: what `test_simple.py
+//! --pred_metric_depth` writes, without its ×5.4, since this depth is metric already) and `STEM_disp.jpeg` (the
+//! disparity at the image's resolution in magma, from its minimum to its 95th percentile); then ours, at the
+//! image's resolution H×W: `STEM_depth_fullres.npy` (float32 metres), `STEM_depth.png` (uint16, value/256 m:
+//! KITTI's convention, 0 where the depth does not fit), `STEM_uncertainty.npy` (float32 log σ) and
+//! `STEM_uncertainty_hot.png` (log σ coloured hot, min to max).
 
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
@@ -21,14 +26,14 @@ use crate::checkpoint::{self, CheckpointError};
 use crate::data::image_io::depth_png_bytes;
 use crate::data::resize::resize_image;
 use crate::data::{DepthMap, Rgb8};
-use crate::geometry::disp_to_depth_value;
+use crate::geometry::{disp_to_depth, disp_to_depth_value};
 use crate::init::SeededVarMap;
 use crate::metrics::{resize_inter_linear, MapView, MetricsError};
 use crate::model::DepthNet;
 use crate::npy::{to_npy_bytes, NpyArray, NpyData};
 use crate::spec::{Branch, JobSpec};
 use crate::train::{build_networks, load_model_vars, TrainError, DTYPE};
-use crate::viz::{depth_to_png, log_sigma_to_png, VizError};
+use crate::viz::{depth_to_color, encode_jpeg, log_sigma_to_png, VizError};
 
 /// A depth network rebuilt from a checkpoint alone (eval, predict, export).
 pub struct LoadedModel {
@@ -110,7 +115,7 @@ pub enum PredictError {
     Network(#[from] candle_core::Error),
 }
 
-/// A prediction at the input image's resolution, row-major `height × width`.
+/// A prediction at the input image's resolution, row-major `height × width`, and the network's own output.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prediction {
     pub width: usize,
@@ -119,6 +124,12 @@ pub struct Prediction {
     pub depth: Vec<f32>,
     /// log σ of the depth.
     pub log_sigma: Vec<f32>,
+    /// The network's input size.
+    pub net_width: usize,
+    pub net_height: usize,
+    /// The scaled disparity of `disp_to_depth` at the network's resolution, row-major (Monodepth2's
+    /// `scaled_disp`; depth = 1/value).
+    pub net_disp: Vec<f32>,
 }
 
 /// Reads a PNG or JPEG as 8-bit RGB: grey is replicated to three channels, alpha is dropped, 16-bit
@@ -177,6 +188,8 @@ pub fn predict_image(
     let out = net.forward_t(&x, false)?;
     let disp: Vec<f32> = out.disp[0].flatten_all()?.to_vec1()?;
     let log_sigma: Vec<f32> = out.log_sigma[0].flatten_all()?.to_vec1()?;
+    let (scaled, _) = disp_to_depth(&out.disp[0], spec.model.min_depth, spec.model.max_depth)?;
+    let net_disp: Vec<f32> = scaled.flatten_all()?.to_vec1()?;
     let (w, h) = (rgb.w, rgb.h);
     let disp = resize_inter_linear(
         MapView::new("predicted disparity", &disp, net_w, net_h)?,
@@ -198,26 +211,35 @@ pub fn predict_image(
         height: h,
         depth,
         log_sigma,
+        net_width: net_w,
+        net_height: net_h,
+        net_disp,
     })
 }
 
+/// JPEG quality of `STEM_disp.jpeg` (PIL's default, which `test_simple.py` saves with).
+const JPEG_QUALITY: u8 = 75;
+
 /// The files [`write_prediction`] writes for an input with file stem `stem`, in writing order.
-pub fn output_paths(out_dir: &Path, stem: &str) -> [PathBuf; 5] {
+pub fn output_paths(out_dir: &Path, stem: &str) -> [PathBuf; 7] {
     [
-        out_dir.join(format!("{stem}_depth.npy")),
-        out_dir.join(format!("{stem}_depth.png")),
-        out_dir.join(format!("{stem}_depth_magma.png")),
-        out_dir.join(format!("{stem}_uncertainty.npy")),
-        out_dir.join(format!("{stem}_uncertainty_hot.png")),
+        "disp.npy",
+        "depth.npy",
+        "disp.jpeg",
+        "depth_fullres.npy",
+        "depth.png",
+        "uncertainty.npy",
+        "uncertainty_hot.png",
     ]
+    .map(|suffix| out_dir.join(format!("{stem}_{suffix}")))
 }
 
-/// Writes the five outputs of one prediction (see the module documentation) and returns their paths.
+/// Writes the outputs of one prediction (see the module documentation) and returns their paths.
 pub fn write_prediction(
     out_dir: &Path,
     stem: &str,
     p: &Prediction,
-) -> Result<[PathBuf; 5], PredictError> {
+) -> Result<[PathBuf; 7], PredictError> {
     let paths = output_paths(out_dir, stem);
     let n = p.width * p.height;
     if p.depth.len() != n || p.log_sigma.len() != n {
@@ -228,21 +250,34 @@ pub fn write_prediction(
             log_sigma: p.log_sigma.len(),
         });
     }
-    let map = |name: &str, v: &[f32]| {
-        let a = NpyArray::new(name, vec![p.height, p.width], NpyData::F32(v.to_vec()))
-            .expect("the map sizes were checked above");
+    let net_n = p.net_width * p.net_height;
+    if p.net_disp.len() != net_n {
+        return Err(PredictError::Shape {
+            width: p.net_width,
+            height: p.net_height,
+            depth: p.net_disp.len(),
+            log_sigma: p.net_disp.len(),
+        });
+    }
+    let npy = |name: &str, shape: Vec<usize>, v: Vec<f32>| {
+        let a =
+            NpyArray::new(name, shape, NpyData::F32(v)).expect("the map sizes were checked above");
         to_npy_bytes(&a)
     };
+    let net_shape = vec![1, 1, p.net_height, p.net_width];
+    let net_depth: Vec<f32> = p.net_disp.iter().map(|d| 1.0 / d).collect();
     let depth_map = DepthMap {
         h: p.height,
         w: p.width,
         data: p.depth.clone(),
     };
-    let contents: [Vec<u8>; 5] = [
-        map("depth", &p.depth),
+    let contents: [Vec<u8>; 7] = [
+        npy("disp", net_shape.clone(), p.net_disp.clone()),
+        npy("depth", net_shape, net_depth),
+        encode_jpeg(&depth_to_color(&p.depth, p.width, p.height)?, JPEG_QUALITY)?,
+        npy("depth", vec![p.height, p.width], p.depth.clone()),
         depth_png_bytes(&depth_map),
-        depth_to_png(&p.depth, p.width, p.height)?,
-        map("log_sigma", &p.log_sigma),
+        npy("log_sigma", vec![p.height, p.width], p.log_sigma.clone()),
         log_sigma_to_png(&p.log_sigma, p.width, p.height)?,
     ];
     for (path, bytes) in paths.iter().zip(contents) {

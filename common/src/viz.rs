@@ -138,6 +138,13 @@ pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, VizError> {
     Ok(bytes)
 }
 
+/// JPEG bytes of an RGB image at `quality` (1–100).
+pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, VizError> {
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality).encode_image(img)?;
+    Ok(bytes)
+}
+
 /// Colourised depth, Monodepth2-style: magma on the disparity `1/depth`, range (min, 95th
 /// percentile). Pixels with no positive finite depth are black.
 pub fn depth_to_color(depth: &[f32], width: usize, height: usize) -> Result<RgbImage, VizError> {

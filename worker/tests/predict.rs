@@ -1,5 +1,5 @@
 //! `worker predict` on a folder of odd-sized RGB, grey, RGBA and JPEG images with a corrupt file among them:
-//! every good image gets its five outputs at its own resolution, the corrupt one is named, the command fails
+//! every good image gets test_simple.py's three outputs at the network's resolution and ours at its own, the corrupt one is named, the command fails
 //! at the end; grey and RGBA inputs predict exactly what their RGB equivalents predict.
 
 mod support;
@@ -30,9 +30,37 @@ struct Outputs {
     log_sigma: Vec<f32>,
 }
 
-/// Checks the five outputs of `stem` at `w × h` and returns the two arrays.
-fn check_outputs(out: &Path, stem: &str, w: usize, h: usize) -> Outputs {
-    let depth = read_npy(&out.join(format!("{stem}_depth.npy"))).expect("depth npy");
+/// Checks the outputs of `stem` at `w × h`, with the network run at `net` (w, h), and returns ours.
+fn check_outputs_at(out: &Path, stem: &str, w: usize, h: usize, net: (usize, usize)) -> Outputs {
+    // test_simple.py's: scaled disparity and metric depth, 1×1×h×w at the network's size, depth = 1/disp.
+    let disp = read_npy(&out.join(format!("{stem}_disp.npy"))).expect("disp npy");
+    assert_eq!(disp.shape, vec![1, 1, net.1, net.0], "{stem} disp shape");
+    let net_depth = read_npy(&out.join(format!("{stem}_depth.npy"))).expect("depth npy");
+    assert_eq!(
+        net_depth.shape,
+        vec![1, 1, net.1, net.0],
+        "{stem} depth shape"
+    );
+    for (d, z) in disp
+        .as_f32()
+        .unwrap()
+        .iter()
+        .zip(net_depth.as_f32().unwrap())
+    {
+        assert!(
+            *d >= 0.01 && *d <= 10.0,
+            "{stem}: scaled disparity in [1/100, 1/0.1]"
+        );
+        assert!((z * d - 1.0).abs() < 1e-5, "{stem}: depth = 1/disp");
+    }
+    let jpeg = image::open(out.join(format!("{stem}_disp.jpeg"))).expect("disp jpeg");
+    assert_eq!(
+        (jpeg.width(), jpeg.height()),
+        (w as u32, h as u32),
+        "{stem}_disp.jpeg"
+    );
+
+    let depth = read_npy(&out.join(format!("{stem}_depth_fullres.npy"))).expect("depth npy");
     assert_eq!(depth.shape, vec![h, w], "{stem} depth shape");
     let depth = depth.as_f32().expect("float32").to_vec();
     assert!(
@@ -57,15 +85,18 @@ fn check_outputs(out: &Path, stem: &str, w: usize, h: usize) -> Outputs {
             "{stem}: KITTI value = round(depth·256)"
         );
     }
-    for name in ["depth_magma", "uncertainty_hot"] {
-        let img = image::open(out.join(format!("{stem}_{name}.png"))).expect("colour png");
-        assert_eq!(
-            (img.width(), img.height()),
-            (w as u32, h as u32),
-            "{stem}_{name}"
-        );
-    }
+    let img = image::open(out.join(format!("{stem}_uncertainty_hot.png"))).expect("colour png");
+    assert_eq!(
+        (img.width(), img.height()),
+        (w as u32, h as u32),
+        "{stem}_uncertainty_hot"
+    );
     Outputs { depth, log_sigma }
+}
+
+/// [`check_outputs_at`] with the tiny checkpoint's own 64×64 network size.
+fn check_outputs(out: &Path, stem: &str, w: usize, h: usize) -> Outputs {
+    check_outputs_at(out, stem, w, h, (64, 64))
 }
 
 #[test]
@@ -138,6 +169,7 @@ fn folder_with_odd_sizes_grey_rgba_jpeg_and_a_corrupt_file() {
     let alpha_out = check_outputs(&out, "alpha", 97, 61);
     check_outputs(&out, "photo", 120, 90);
     assert!(!out.join("broken_depth.npy").exists());
+    assert!(!out.join("broken_disp.npy").exists());
 
     // Grey and RGBA predict what their RGB equivalents predict.
     let equiv = tmp.path().join("equiv");
@@ -207,7 +239,7 @@ fn missing_file_and_bad_network_size_are_reported() {
         log.contains("missing.jpg") && log.contains("predicted 1 of 2"),
         "{log}"
     );
-    check_outputs(&out, "good", 40, 30);
+    check_outputs_at(&out, "good", 40, 30, (96, 64));
 
     let o = worker(&[
         "predict",

@@ -1,9 +1,12 @@
 //! `worker predict`: depth and uncertainty maps for one's own images, at each image's own resolution.
 //!
-//! For every input `STEM.ext` it writes to `--out`: `STEM_depth.npy` (float32 metres), `STEM_depth.png` (uint16,
-//! value/256 m), `STEM_depth_magma.png`, `STEM_uncertainty.npy` (float32 log σ) and `STEM_uncertainty_hot.png`
-//! (see `mdd_common::predict`). A folder stands for the `.png`/`.jpg`/`.jpeg` files directly inside it. A file that
-//! cannot be read is reported by name and the others still run; the command fails at the end if any did.
+//! For every input `STEM.ext` it writes to `--out` what Monodepth2's `test_simple.py` writes, under its names:
+//! `STEM_disp.npy` (float32 1×1×h×w scaled disparity at the network's resolution), `STEM_depth.npy` (the same
+//! as metric depth, as `--pred_metric_depth` writes it) and `STEM_disp.jpeg` (magma disparity); and at the image's
+//! own resolution `STEM_depth_fullres.npy` (float32 metres), `STEM_depth.png` (uint16, value/256 m),
+//! `STEM_uncertainty.npy` (float32 log σ) and `STEM_uncertainty_hot.png` (see `mdd_common::predict`). A folder
+//! stands for the `.png`/`.jpg`/`.jpeg` files directly inside it. A file that cannot be read is reported by name
+//! and the others still run; the command fails at the end if any did.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
