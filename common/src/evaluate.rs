@@ -164,6 +164,34 @@ pub fn evaluate_model_with_progress(
     post_process: bool,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<EvalSummary, EvalError> {
+    evaluate_model_with_disparities(
+        net,
+        spec,
+        dev,
+        data,
+        limit,
+        opts,
+        post_process,
+        progress,
+        &mut |_| {},
+    )
+}
+
+/// [`evaluate_model_with_progress`], also handing each image's scaled disparity at the network's size
+/// (row-major `dataset.height × dataset.width`, post-processed when asked) to `on_disparity`, in order: what
+/// Monodepth2's `evaluate_depth.py --save_pred_disps` saves.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_model_with_disparities(
+    net: &DepthNet,
+    spec: &JobSpec,
+    dev: &Device,
+    data: &dyn Dataset,
+    limit: usize,
+    opts: &EvalOptions,
+    post_process: bool,
+    progress: &mut dyn FnMut(usize, usize),
+    on_disparity: &mut dyn FnMut(&[f32]),
+) -> Result<EvalSummary, EvalError> {
     let total = if limit == 0 {
         data.len()
     } else {
@@ -199,6 +227,7 @@ pub fn evaluate_model_with_progress(
             });
         }
         let out = infer(net, spec, dev, img, post_process, &id)?;
+        on_disparity(&out.disp);
         let metrics_err = |source| EvalError::Metrics {
             id: id.clone(),
             source,

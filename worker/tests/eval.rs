@@ -1,5 +1,6 @@
-//! `worker eval` end to end: saved predictions against a gt_depths.npz (table and JSON), and a checkpoint over
-//! the test list of a synthetic dataset written the way `worker synth` writes it.
+//! `worker eval` end to end: saved predictions against a gt_depths.npz (table and JSON), a checkpoint over
+//! the test list of a synthetic dataset written the way `worker synth` writes it (with `--save-pred`, whose
+//! disparities evaluate to the same metrics through `--pred`), and a checkpoint on a Cityscapes tree.
 
 mod support;
 
@@ -177,5 +178,119 @@ fn checkpoint_on_a_synthetic_test_list() {
         !o.status.success() && text(&o).contains("splits"),
         "{}",
         text(&o)
+    );
+}
+
+#[test]
+fn save_pred_round_trips_and_cityscapes_evaluates() {
+    let tmp = TempDir::new("eval-savepred");
+    let ckpt = tiny_checkpoint(tmp.path());
+    let data = tmp.path().join("data");
+    let cfg = SyntheticConfig {
+        drives: 2,
+        frames_per_drive: 5,
+        width: 128,
+        height: 64,
+        seed: 4,
+        ..SyntheticConfig::default()
+    };
+    write_dataset(&cfg, &data, &|_, _| {}).expect("synthetic dataset");
+    let pred = tmp.path().join("disps.npy");
+    let (c, d, p) = (
+        ckpt.to_str().unwrap(),
+        data.to_str().unwrap(),
+        pred.to_str().unwrap(),
+    );
+    let v = json(&worker(&[
+        "eval",
+        "--checkpoint",
+        c,
+        "--data",
+        d,
+        "--split",
+        "test",
+        "--eval-split",
+        "eigen",
+        "--scale",
+        "1",
+        "--save-pred",
+        p,
+        "--json",
+    ]));
+    // Monodepth2's --save_pred_disps: float32 N x H x W at the network's 64 x 64, disp_to_depth's range.
+    let a = mdd_common::npy::read_npy(&pred).expect("saved disparities");
+    assert_eq!(a.shape, vec![3, 64, 64]);
+    let disps = a.as_f32().expect("float32");
+    assert!(
+        disps.iter().all(|x| (0.01..=10.0).contains(x)),
+        "scaled disparities"
+    );
+    // The saved disparities, evaluated as Monodepth2's saved predictions with the same protocol, give the
+    // checkpoint's metrics (up to the ground truth's storage: the checkpoint path reads the dense PNGs at
+    // 1/256 m steps, gt_depths.npz holds float32).
+    let gt = data.join("splits").join("synthetic").join("gt_depths.npz");
+    let w = json(&worker(&[
+        "eval",
+        "--pred",
+        p,
+        "--gt",
+        gt.to_str().unwrap(),
+        "--eval-split",
+        "eigen",
+        "--disable-median-scaling",
+        "--json",
+    ]));
+    for key in DEPTH_METRIC_NAMES {
+        let (x, y) = (
+            v["depth"][key].as_f64().unwrap(),
+            w["depth"][key].as_f64().unwrap(),
+        );
+        assert!(
+            (x - y).abs() <= 2e-3 * x.abs().max(1e-2),
+            "{key}: {x} vs {y}"
+        );
+    }
+
+    // A Cityscapes tree of one 64 x 32 frame: the loader crops 24 rows; the mask, median scaling.
+    let cs = tmp.path().join("cityscapes");
+    let dir = |folder: &str| {
+        let d = cs.join(folder).join("val").join("aachen");
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    };
+    let stem = "aachen_000000_000019";
+    image::RgbImage::from_fn(64, 32, |x, y| {
+        image::Rgb([(x * 4) as u8, (y * 8) as u8, 90])
+    })
+    .save(dir("leftImg8bit").join(format!("{stem}_leftImg8bit.png")))
+    .unwrap();
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(64, 32, |x, _| {
+        image::Luma([257 + 64 * x as u16])
+    })
+    .save(dir("disparity").join(format!("{stem}_disparity.png")))
+    .unwrap();
+    std::fs::write(
+        dir("camera").join(format!("{stem}_camera.json")),
+        r#"{"extrinsic": {"baseline": 0.2}, "intrinsic": {"fx": 100.0, "fy": 100.0, "u0": 32.0, "v0": 16.0}}"#,
+    )
+    .unwrap();
+    let v = json(&worker(&[
+        "eval",
+        "--checkpoint",
+        c,
+        "--data",
+        cs.to_str().unwrap(),
+        "--format",
+        "cityscapes",
+        "--split",
+        "val",
+        "--json",
+    ]));
+    assert_eq!(v["images"], 1, "{v}");
+    assert_eq!(v["options"]["split"], "cityscapes", "{v}");
+    assert_eq!(v["options"]["median_scaling"], true, "{v}");
+    assert!(
+        v["depth"]["abs_rel"].as_f64().is_some_and(f64::is_finite),
+        "{v}"
     );
 }

@@ -1,5 +1,5 @@
-//! Data: the synthetic KITTI-like dataset, KITTI loaders, per-branch augmentation and the
-//! shared batch sampler.
+//! Data: the synthetic KITTI-like dataset, KITTI loaders, the Cityscapes evaluation loader, per-branch
+//! augmentation and the shared batch sampler.
 //!
 //! Everything a dataset delivers is a [`Sample`]; [`SyntheticDataset`] (generated in memory)
 //! and [`KittiDataset`] (read from a KITTI tree, e.g. one written by `worker synth`) build
@@ -8,6 +8,7 @@
 pub mod assemble;
 pub mod augment;
 pub mod calib;
+pub mod cityscapes;
 pub mod color_jitter;
 pub mod config;
 pub mod error;
@@ -25,6 +26,7 @@ pub mod velodyne;
 
 pub use augment::{augment, AugmentSpec, Augmented};
 pub use calib::Calibration;
+pub use cityscapes::CityscapesDataset;
 pub use color_jitter::JitterParams;
 pub use config::{DataConfig, GtSource, SparseSource};
 pub use error::DataError;

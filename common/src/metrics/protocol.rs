@@ -4,7 +4,8 @@
 //! 1. resize the predicted disparity to the ground truth's size with OpenCV's `INTER_LINEAR`
 //!    ([`resize_inter_linear`]) and take `depth = 1/disp`;
 //! 2. mask: for the `eigen` split `min_depth < gt < max_depth` inside the Garg crop
-//!    ([`garg_crop`]); for any other split just `gt > 0` (no crop, no cap on the ground truth);
+//!    ([`garg_crop`]); for `cityscapes` `min_depth < gt < max_depth` without a crop (the loader has cut the
+//!    car hood off already); for any other split just `gt > 0` (no crop, no cap on the ground truth);
 //! 3. multiply the prediction by the fixed scale (5.4 for stereo models);
 //! 4. with median scaling, multiply by `median(gt)/median(pred)` over the masked pixels;
 //! 5. clamp the prediction to `[min_depth, max_depth]`;
@@ -41,6 +42,9 @@ pub enum EvalSplit {
     EigenBenchmark,
     /// Any other split: `gt > 0`, no crop.
     Other,
+    /// Cityscapes with depth from its disparity maps: `min_depth < gt < max_depth`, no crop (the bottom 25 %
+    /// was cropped with the image), which drops the far points of tiny disparities.
+    Cityscapes,
 }
 
 impl FromStr for EvalSplit {
@@ -51,6 +55,7 @@ impl FromStr for EvalSplit {
             "eigen" => Ok(EvalSplit::Eigen),
             "eigen_benchmark" => Ok(EvalSplit::EigenBenchmark),
             "other" => Ok(EvalSplit::Other),
+            "cityscapes" => Ok(EvalSplit::Cityscapes),
             _ => Err(MetricsError::UnknownSplit { name: s.to_owned() }),
         }
     }
@@ -191,6 +196,7 @@ fn mask_rule(split: EvalSplit) -> &'static str {
     match split {
         EvalSplit::Eigen => "min_depth < gt < max_depth inside the Garg crop",
         EvalSplit::EigenBenchmark | EvalSplit::Other => "gt > 0",
+        EvalSplit::Cityscapes => "min_depth < gt < max_depth",
     }
 }
 
@@ -229,6 +235,7 @@ pub fn prepare_image(
         match opts.split {
             EvalSplit::Eigen => g > min_d && g < max_d && crop.contains(y, x),
             EvalSplit::EigenBenchmark | EvalSplit::Other => g > 0.0,
+            EvalSplit::Cityscapes => g > min_d && g < max_d,
         }
     };
 
@@ -503,6 +510,37 @@ mod tests {
             assert_close(r.ratio.unwrap(), 0.375, "ratio");
             assert_metrics(&r.metrics, want);
         }
+    }
+
+    #[test]
+    fn cityscapes_caps_the_ground_truth_without_a_crop() {
+        // GT 2×2 = [5e-4, 5, 90, 20]: 1e-3 < gt < 80 keeps indices 1 and 3 (everywhere in the image: no
+        // Garg crop). Predicted depths there 4 and 20 (disparities 0.25, 0.05); metric, no scaling.
+        // abs_rel = (1/5 + 0)/2, sq_rel = (1/5 + 0)/2, rmse = sqrt(1/2), rmse_log = sqrt(ln(5/4)²/2);
+        // ratios 1.25 (not < 1.25) and 1: a1 = 1/2, a2 = a3 = 1.
+        let gt = [5e-4, 5.0, 90.0, 20.0];
+        let disp = [1.0, 0.25, 0.1, 0.05];
+        let want = [
+            0.1,
+            0.1,
+            0.5f64.sqrt(),
+            ((1.25f64).ln().powi(2) / 2.0).sqrt(),
+            0.5,
+            1.0,
+            1.0,
+        ];
+        let r = evaluate_image(
+            view(&gt, 2, 2),
+            view(&disp, 2, 2),
+            &EvalOptions::metric(EvalSplit::Cityscapes),
+        )
+        .unwrap();
+        assert_eq!(r.valid_pixels, 2);
+        assert_metrics(&r.metrics, want);
+        assert_eq!(
+            "cityscapes".parse::<EvalSplit>().unwrap(),
+            EvalSplit::Cityscapes
+        );
     }
 
     #[test]

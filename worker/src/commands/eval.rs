@@ -4,7 +4,11 @@
 //!   tree (`DIR/splits/<name>/<split>_files.txt`, as `worker synth` writes it) and also reports AUSE/AURG of the
 //!   predicted σ, with the protocol the trainer validates with (`eval_options_for`: metric depth, median
 //!   scaling only for a model trained on monocular video alone) unless `--median-scaling`, `--scale F` or
-//!   `--eval-split` say otherwise.
+//!   `--eval-split` say otherwise. With `--format cityscapes`, `DIR` is a Cityscapes tree and the split its
+//!   `val` or `test` folder (`mdd_common::data::cityscapes`: bottom 25 % cropped, depth from disparity), masked
+//!   to 1e-3 < gt < 80 m without a crop and median-scaled (another camera than the one trained on, as the
+//!   field evaluates Cityscapes) unless `--scale F`. `--save-pred FILE.npy` also saves the disparities, as
+//!   Monodepth2's `--save_pred_disps` does.
 //! * `--pred PRED.npy --gt gt_depths.npz`: Monodepth2's `evaluate_depth.py --ext_disp_to_eval` on saved
 //!   disparities, with its defaults (median scaling on; `--eval-stereo` for ×5.4 without it).
 //!
@@ -15,11 +19,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
-use mdd_common::data::{DataConfig, FrameId, GtSource, KittiDataset, SparseSource};
-use mdd_common::evaluate::{eval_options_for, evaluate_model_with_progress, EvalSummary};
+use mdd_common::data::{
+    CityscapesDataset, DataConfig, Dataset, FrameId, GtSource, KittiDataset, SparseSource,
+};
+use mdd_common::evaluate::{eval_options_for, evaluate_model_with_disparities, EvalSummary};
 use mdd_common::evaluate_saved::evaluate_saved_files;
 use mdd_common::metrics::protocol::RatioStats;
 use mdd_common::metrics::{BatchEval, DepthMetrics, EvalOptions, EvalSplit, UncertaintyMetrics};
+use mdd_common::npy::{to_npy_bytes, NpyArray, NpyData};
 use mdd_common::predict::LoadedModel;
 use mdd_common::spec::{Branch, JobSpec};
 use serde::Serialize;
@@ -34,6 +41,8 @@ pub enum EvalSplitArg {
     EigenBenchmark,
     /// gt > 0, no crop.
     Other,
+    /// 1e-3 < gt < 80 m, no crop (Cityscapes, whose car hood the loader crops).
+    Cityscapes,
 }
 
 impl From<EvalSplitArg> for EvalSplit {
@@ -42,8 +51,18 @@ impl From<EvalSplitArg> for EvalSplit {
             EvalSplitArg::Eigen => EvalSplit::Eigen,
             EvalSplitArg::EigenBenchmark => EvalSplit::EigenBenchmark,
             EvalSplitArg::Other => EvalSplit::Other,
+            EvalSplitArg::Cityscapes => EvalSplit::Cityscapes,
         }
     }
+}
+
+/// The layout of `--data`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DataFormat {
+    /// A KITTI raw tree with Monodepth2 split files under `splits/` (e.g. from `worker synth`).
+    Kitti,
+    /// A Cityscapes tree (leftImg8bit/, disparity/, camera/; rightImg8bit/ optional).
+    Cityscapes,
 }
 
 /// Which list of the dataset.
@@ -58,9 +77,17 @@ pub struct EvalArgs {
     /// A branch checkpoint (as the trainer writes it or `coordinator export` fetches it).
     #[arg(long, value_name = "CKPT", requires = "data", conflicts_with_all = ["pred", "gt"])]
     pub checkpoint: Option<PathBuf>,
-    /// Root of a KITTI-layout tree with a `splits/` folder (e.g. written by `worker synth`).
+    /// Root of a KITTI-layout tree with a `splits/` folder (e.g. written by `worker synth`), or of a
+    /// Cityscapes tree with `--format cityscapes`.
     #[arg(long, value_name = "DIR", requires = "checkpoint")]
     pub data: Option<PathBuf>,
+    /// The layout of `--data`.
+    #[arg(long, value_enum, default_value = "kitti", requires = "checkpoint")]
+    pub format: DataFormat,
+    /// Also save the disparities: float32 N x H x W at the network's resolution, Monodepth2's scaled
+    /// disparity (post-processed with --post-process), as its --save_pred_disps does.
+    #[arg(long, value_name = "FILE.npy", requires = "checkpoint")]
+    pub save_pred: Option<PathBuf>,
     /// Which list of `DIR/splits/<name>/` to evaluate.
     #[arg(long, value_enum, default_value = "test")]
     pub split: SplitArg,
@@ -240,6 +267,7 @@ fn describe(opts: &EvalOptions) -> String {
         EvalSplit::Eigen => "eigen mask (Garg crop, 1e-3 < gt < 80 m)",
         EvalSplit::EigenBenchmark => "eigen_benchmark mask (gt > 0)",
         EvalSplit::Other => "gt > 0 mask",
+        EvalSplit::Cityscapes => "cityscapes mask (1e-3 < gt < 80 m, car hood cropped)",
     };
     let scaling = match (opts.median_scaling, opts.scale) {
         (true, s) if s != 1.0 => format!("x{s} then per-image median scaling"),
@@ -314,35 +342,79 @@ fn run_checkpoint(args: &EvalArgs, ckpt: &Path, root: &Path) -> Result<()> {
     let dev = Device::Cpu;
     let model = LoadedModel::from_checkpoint(&bytes, &dev)
         .with_context(|| format!("{}: not a usable branch checkpoint", ckpt.display()))?;
-    let opts = checkpoint_options(args, &model.spec, model.branch)?;
-    let split_file = find_split_file(root, args.split_name.as_deref(), args.split)?;
+    let mut opts = checkpoint_options(args, &model.spec, model.branch)?;
     let mut cfg = DataConfig::new(model.spec.dataset.width, model.spec.dataset.height);
     cfg.frames = vec![FrameId::Cur];
     cfg.sparse_source = SparseSource::None;
     cfg.gt_source = GtSource::Auto;
     cfg.instances = false;
-    let data = KittiDataset::open(root, &split_file, cfg)
-        .with_context(|| format!("opening {} under {}", split_file.display(), root.display()))?;
+    let (data, split_file): (Box<dyn Dataset>, PathBuf) = match args.format {
+        DataFormat::Kitti => {
+            let split_file = find_split_file(root, args.split_name.as_deref(), args.split)?;
+            let data = KittiDataset::open(root, &split_file, cfg).with_context(|| {
+                format!("opening {} under {}", split_file.display(), root.display())
+            })?;
+            (Box::new(data), split_file)
+        }
+        DataFormat::Cityscapes => {
+            let split = match args.split {
+                SplitArg::Val => "val",
+                SplitArg::Test => "test",
+            };
+            if args.eval_split.is_none() {
+                opts.split = EvalSplit::Cityscapes;
+            }
+            // Another camera than the one trained on: median scaling, as the field evaluates Cityscapes,
+            // unless a fixed scale is asked for.
+            if args.scale.is_none() {
+                opts.median_scaling = true;
+            }
+            let data = CityscapesDataset::open(root, split, cfg).with_context(|| {
+                format!(
+                    "opening the Cityscapes {split} split under {}",
+                    root.display()
+                )
+            })?;
+            (Box::new(data), root.join("leftImg8bit").join(split))
+        }
+    };
+    let data = data.as_ref();
     let limit = args.limit.unwrap_or(usize::MAX);
-    let total = limit.min(mdd_common::data::Dataset::len(&data)) as u64;
+    let total = limit.min(data.len()) as u64;
     let bar = ProgressBar::new(total).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})")
             .expect("a fixed, valid template")
             .progress_chars("=> "),
     );
     bar.set_message("evaluating");
-    let summary: EvalSummary = evaluate_model_with_progress(
+    let mut disps: Vec<f32> = Vec::new();
+    let mut saved = 0usize;
+    let keep = args.save_pred.is_some();
+    let summary: EvalSummary = evaluate_model_with_disparities(
         &model.net,
         &model.spec,
         &dev,
-        &data,
+        data,
         limit,
         &opts,
         args.post_process,
         &mut |done, _| bar.set_position(done as u64),
+        &mut |d| {
+            if keep {
+                disps.extend_from_slice(d);
+                saved += 1;
+            }
+        },
     )
     .with_context(|| format!("evaluating {} on {}", ckpt.display(), split_file.display()))?;
     bar.finish_and_clear();
+    if let Some(path) = &args.save_pred {
+        let (h, w) = (model.spec.dataset.height, model.spec.dataset.width);
+        let a = NpyArray::new("disparities", vec![saved, h, w], NpyData::F32(disps))
+            .context("the saved disparities do not have the network's size")?;
+        std::fs::write(path, to_npy_bytes(&a))
+            .with_context(|| format!("{}: cannot write the disparities", path.display()))?;
+    }
     if args.json {
         let report = Report {
             mode: "checkpoint",
