@@ -165,3 +165,67 @@ fn other_files_are_refused_by_name() {
     let err = read_state_dict(&zip_path).unwrap_err();
     assert!(err.to_string().contains("data.pkl"), "{err}");
 }
+
+/// The writer's file as an independent reader sees it: `tests/tools/read_pth.py`, Python's standard library
+/// only (zipfile + a restricted Unpickler that accepts what `torch.load(weights_only=True)` accepts).
+#[test]
+fn written_files_read_by_an_independent_python_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("depth.pth");
+    let dev = Device::Cpu;
+    let mut sd = StateDict::new();
+    let w: Vec<f32> = (0..30).map(|i| (i as f32 - 7.5) / 3.0).collect();
+    sd.push(
+        "decoder.0.conv.conv.weight",
+        PthValue::Tensor(Tensor::from_vec(w.clone(), (1, 2, 3, 5), &dev).unwrap()),
+    );
+    sd.push(
+        "decoder.0.conv.conv.bias",
+        PthValue::Tensor(Tensor::new(&[0.25f32], &dev).unwrap()),
+    );
+    sd.push(
+        "encoder.bn1.num_batches_tracked",
+        PthValue::Tensor(Tensor::new(-3i64, &dev).unwrap()),
+    );
+    sd.push("height", PthValue::Int(192));
+    sd.push("width", PthValue::Int(1 << 33));
+    sd.push("use_stereo", PthValue::Bool(false));
+    write_state_dict(&path, &sd).expect("write");
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/read_pth.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&path)
+        .output()
+        .expect("python3 runs (CI has it; the reader needs no package)");
+    assert!(
+        out.status.success(),
+        "read_pth.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let want = serde_json::json!([
+        ["decoder.0.conv.conv.weight", {"dtype": "float32", "shape": [1, 2, 3, 5], "values": w}],
+        ["decoder.0.conv.conv.bias", {"dtype": "float32", "shape": [1], "values": [0.25]}],
+        ["encoder.bn1.num_batches_tracked", {"dtype": "int64", "shape": [], "values": [-3]}],
+        ["height", 192],
+        ["width", 1u64 << 33],
+        ["use_stereo", false]
+    ]);
+    // Values go through Python floats and JSON: compare them as f32.
+    let (got, want) = (v.as_array().unwrap(), want.as_array().unwrap());
+    assert_eq!(got.len(), want.len(), "{v}");
+    for (g, w) in got.iter().zip(want) {
+        assert_eq!(g[0], w[0], "names in order");
+        match (&g[1]["values"], &w[1]["values"]) {
+            (serde_json::Value::Array(gv), serde_json::Value::Array(wv)) => {
+                assert_eq!(g[1]["dtype"], w[1]["dtype"], "{}", w[0]);
+                assert_eq!(g[1]["shape"], w[1]["shape"], "{}", w[0]);
+                let gv: Vec<f32> = gv.iter().map(|x| x.as_f64().unwrap() as f32).collect();
+                let wv: Vec<f32> = wv.iter().map(|x| x.as_f64().unwrap() as f32).collect();
+                assert_eq!(gv, wv, "{}", w[0]);
+            }
+            _ => assert_eq!(g[1], w[1], "{}", w[0]),
+        }
+    }
+}
