@@ -26,7 +26,7 @@ pub struct BenchArgs {
     /// Which branches' steps: `both`, `sup` (with the inference timing) or `unsup`.
     #[arg(long, default_value = "both")]
     pub branch: String,
-    /// Batch size instead of the configurations' own (e.g. `--only full --batch 12`, the paper's batch).
+    /// Batch size instead of the configurations' own (e.g. `--only full --batch 16`, the paper's batch).
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
     pub batch: Option<u16>,
 }
