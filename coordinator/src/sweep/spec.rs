@@ -25,7 +25,7 @@
 use mdd_common::metrics::{DEPTH_METRIC_LOWER_IS_BETTER, DEPTH_METRIC_NAMES};
 use mdd_common::spec::{JobSpec, SpecError, MAX_SPEC_BYTES};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Largest sweep text accepted, in bytes.
 pub const MAX_SWEEP_BYTES: usize = 256 * 1024;
@@ -112,34 +112,108 @@ fn valid_ident(s: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || "-_+".contains(c))
 }
 
-/// Set `path` (dotted) in `table` to `value`, merging tables.
-fn set_path(table: &mut toml::Table, path: &str, value: toml::Value) -> Result<(), String> {
-    let mut parts = path.split('.').peekable();
-    let mut cur = table;
-    while let Some(part) = parts.next() {
-        if part.is_empty() {
-            return Err(format!("'{path}' has an empty component"));
-        }
-        if parts.peek().is_none() {
-            match (cur.get_mut(part), value) {
-                (Some(toml::Value::Table(existing)), toml::Value::Table(new)) => {
-                    for (k, v) in new {
-                        set_path(existing, &k, v)?;
-                    }
-                }
-                (_, value) => {
-                    cur.insert(part.to_string(), value);
-                }
+/// Longest `set` path a refusal shows.
+const SHOWN_PATH_CHARS: usize = 96;
+
+fn shown_path(path: &str) -> String {
+    match path.char_indices().nth(SHOWN_PATH_CHARS) {
+        Some((end, _)) => format!("{}…", &path[..end]),
+        None => path.to_string(),
+    }
+}
+
+/// The dotted names of the job spec's tables (`dataset`, `sup`, `sup.augment`, …): those of the default
+/// spec's TOML, and `encoder`, which is written only when set.
+fn spec_tables() -> BTreeSet<String> {
+    fn walk(prefix: &str, table: &toml::Table, out: &mut BTreeSet<String>) {
+        for (k, v) in table {
+            if let toml::Value::Table(t) = v {
+                let name = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                walk(&name, t, out);
+                out.insert(name);
             }
-            return Ok(());
         }
+    }
+    let mut out = BTreeSet::from(["encoder".to_string()]);
+    let default = toml::Table::try_from(JobSpec::default()).expect("the default spec is a table");
+    walk("", &default, &mut out);
+    out
+}
+
+/// Set `path` (dotted, under the spec tables `prefix`) in `table` to `value`, merging tables. Every
+/// component but the last must name one of the spec's tables, so nothing deeper than the spec itself is ever
+/// built (a made-up last key is refused, by name, when the expanded spec is parsed).
+fn set_path(
+    table: &mut toml::Table,
+    prefix: &str,
+    path: &str,
+    value: toml::Value,
+    tables: &BTreeSet<String>,
+) -> Result<(), String> {
+    let parts: Vec<&str> = path.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(format!("'{}' has an empty component", shown_path(path)));
+    }
+    let mut at = prefix.to_string();
+    for part in &parts[..parts.len() - 1] {
+        if !at.is_empty() {
+            at.push('.');
+        }
+        at.push_str(part);
+        if !tables.contains(&at) {
+            return Err(format!(
+                "'{}': '{}' is not a table of the job spec (its tables: {})",
+                shown_path(path),
+                shown_path(&at),
+                tables.iter().cloned().collect::<Vec<_>>().join(", ")
+            ));
+        }
+    }
+    let mut cur = table;
+    for part in &parts[..parts.len() - 1] {
         let next = cur
             .entry(part.to_string())
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match next {
             toml::Value::Table(t) => t,
-            _ => return Err(format!("'{path}': '{part}' is a value, not a table")),
+            _ => {
+                return Err(format!(
+                    "'{}': '{part}' is a value, not a table",
+                    shown_path(path)
+                ))
+            }
         };
+    }
+    let last = parts[parts.len() - 1];
+    let full = if at.is_empty() {
+        last.to_string()
+    } else {
+        format!("{at}.{last}")
+    };
+    match value {
+        // A table for one of the spec's tables merges key by key (each key a path of its own).
+        toml::Value::Table(new) if tables.contains(&full) => {
+            let existing = cur
+                .entry(last.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            let toml::Value::Table(existing) = existing else {
+                return Err(format!(
+                    "'{}': the base sets '{}' to a value, not a table",
+                    shown_path(path),
+                    shown_path(&full)
+                ));
+            };
+            for (k, v) in new {
+                set_path(existing, &full, &k, v, tables)?;
+            }
+        }
+        value => {
+            cur.insert(last.to_string(), value);
+        }
     }
     Ok(())
 }
@@ -172,7 +246,7 @@ impl Sweep {
                 format!("must list 1 to {MAX_SEEDS} seeds"),
             ));
         }
-        let mut seen = std::collections::BTreeSet::new();
+        let mut seen = BTreeSet::new();
         if let Some(s) = h.seeds.iter().find(|s| !seen.insert(**s)) {
             return Err(SpecError::new(
                 "sweep.seeds",
@@ -201,7 +275,8 @@ impl Sweep {
                 "must not set `name` or `seed`: the sweep names its jobs and sets their seeds from sweep.seeds",
             ));
         }
-        let mut names = std::collections::BTreeSet::new();
+        let tables = spec_tables();
+        let mut names = BTreeSet::new();
         let mut jobs = Vec::with_capacity(file.row.len() * h.seeds.len());
         for (i, row) in file.row.iter().enumerate() {
             let at = |field: &str| format!("row[{i}] ({}).{field}", row.name);
@@ -225,8 +300,8 @@ impl Sweep {
                         "the sweep sets names and seeds itself",
                     ));
                 }
-                set_path(&mut table, path, value.clone())
-                    .map_err(|m| SpecError::new(at(&format!("set.{path}")), m))?;
+                set_path(&mut table, "", path, value.clone(), &tables)
+                    .map_err(|m| SpecError::new(at(&format!("set.{}", shown_path(path))), m))?;
             }
             for &seed in &h.seeds {
                 let mut t = table.clone();
@@ -526,6 +601,64 @@ distill_variant = "ut"
             .contains("not a table"));
         assert!(Sweep::from_toml("[sweep]\nname = \"x\"\n", &[]).is_err());
         assert!(Sweep::from_toml("[sweep]\nname = \"x\"\nbogus = 1\n", &[]).is_err());
+    }
+
+    #[test]
+    fn set_paths_must_name_the_specs_tables_before_anything_is_built() {
+        // The probe's 4 KB file: a 2000-component path. Refused by its first component, in a thread with the
+        // 2 MiB stack a tokio worker has, before any table is built.
+        let deep = vec!["a"; 2000].join(".");
+        let text = SWEEP.replace("\"loss.unprojected_filtering\"", &format!("\"{deep}\""));
+        let e = std::thread::Builder::new()
+            .stack_size(2 << 20)
+            .spawn(move || Sweep::from_toml(&text, &[]).unwrap_err())
+            .unwrap()
+            .join()
+            .expect("the deep path must not overflow the stack");
+        assert!(
+            e.message.contains("'a' is not a table of the job spec"),
+            "{e}"
+        );
+        assert!(e.field.len() < 200 && e.message.len() < 600, "{e}");
+        // Deep paths under real tables stop at the spec's depth.
+        for (path, named) in [
+            ("sup.augment.flip.x", "'sup.augment.flip'"),
+            ("loss.mu_s.a.b", "'loss.mu_s'"),
+            ("model.a.b", "'model.a'"),
+        ] {
+            let text = SWEEP.replace("\"loss.unprojected_filtering\"", &format!("\"{path}\""));
+            let e = Sweep::from_toml(&text, &[]).unwrap_err();
+            assert!(e.message.contains(named), "{path}: {e}");
+        }
+        // A table value merges under the spec's tables only, and a dotted key inside it is a path too.
+        let nested = SWEEP.replace(
+            "[row.set.loss]\ndistill_variant = \"ut\"",
+            "[row.set.sup]\n\"augment.flip\" = false\n[row.set.sup.augment]\np_flip = 0.25",
+        );
+        let s = Sweep::from_toml(&nested, &[]).unwrap();
+        let ut = &s.jobs[4].spec;
+        assert!(!ut.sup.augment.flip);
+        assert_eq!(ut.sup.augment.p_flip, 0.25);
+        let bad = SWEEP.replace(
+            "[row.set.loss]\ndistill_variant",
+            "[row.set.loss.x]\ndistill_variant",
+        );
+        let e = Sweep::from_toml(&bad, &[]).unwrap_err();
+        assert!(e.to_string().contains("loss.x"), "{e}");
+        // Every table of the spec is known, `encoder` included.
+        let tables = spec_tables();
+        for t in [
+            "dataset",
+            "model",
+            "schedule",
+            "loss",
+            "sup",
+            "sup.augment",
+            "unsup.augment",
+            "encoder",
+        ] {
+            assert!(tables.contains(t), "{t}: {tables:?}");
+        }
     }
 
     #[test]
