@@ -18,6 +18,9 @@ pub enum CoordError {
     /// A request that does not fit the current state (an ended assignment, a finished job).
     #[error("{0}")]
     Stale(String),
+    /// A bound of the coordinator is reached (the job quota); the message names it.
+    #[error("{0}")]
+    Quota(String),
     #[error(transparent)]
     Exchange(#[from] ExchangeError),
     #[error(transparent)]

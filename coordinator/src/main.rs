@@ -6,8 +6,10 @@ use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_common::spec::Branch;
 use mdd_coordinator::commands::{bench_exchange, client as client_commands, demo, serve};
 use mdd_coordinator::grpc::auth::RequireToken;
+use mdd_coordinator::grpc::connections::ConnectionLimits;
 use mdd_coordinator::grpc::rate_limit;
 use mdd_coordinator::state;
+use mdd_coordinator::state::admission;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -89,6 +91,19 @@ enum Command {
         #[command(flatten)]
         conn: Connection,
     },
+    /// Delete a finished job (succeeded, failed or cancelled) with its metrics, evaluations and checkpoints.
+    Delete {
+        job: String,
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Delete every finished job last updated longer ago than --older-than (e.g. 7d, 12h, 30m).
+    Prune {
+        #[arg(long, value_parser = parse_age)]
+        older_than: Duration,
+        #[command(flatten)]
+        conn: Connection,
+    },
     /// Download a branch's newest checkpoint (weights, safetensors).
     Export {
         job: String,
@@ -132,12 +147,28 @@ struct ServeArgs {
     /// The private key (PEM) of --tls-cert.
     #[arg(long, requires = "tls_cert")]
     tls_key: Option<PathBuf>,
-    /// Requests per second each gRPC connection may make (sustained); more get ResourceExhausted.
+    /// Requests per second each client (IP address) may make (sustained); more get ResourceExhausted.
     #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
     max_rps: u32,
-    /// Requests each gRPC connection may make at once above --max-rps.
+    /// Requests each client (IP address) may make at once above --max-rps.
     #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
     max_burst: u32,
+    /// Jobs the coordinator holds at most, in any state; more submissions get ResourceExhausted (delete or
+    /// prune finished jobs to make room).
+    #[arg(long, default_value_t = admission::DEFAULT_MAX_JOBS, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
+    max_jobs: usize,
+    /// Memory one worker has for a training step, in GiB: a job whose estimated step does not fit is refused.
+    #[arg(long, default_value_t = admission::DEFAULT_WORKER_MEMORY_GIB, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    worker_memory_gib: u64,
+    /// gRPC connections held at once; more are closed when accepted.
+    #[arg(long, default_value_t = ConnectionLimits::default().max_connections, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
+    max_connections: usize,
+    /// A gRPC connection that has not begun its handshake this long after it was accepted is closed.
+    #[arg(long, default_value = "10s", value_parser = parse_duration)]
+    handshake_timeout: Duration,
+    /// Concurrent calls (HTTP/2 streams) per gRPC connection.
+    #[arg(long, default_value_t = ConnectionLimits::default().max_streams, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    max_streams: u32,
 }
 
 /// `500ms`, `15s`, `2m`, or plain seconds.
@@ -157,6 +188,29 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
         .map_err(|_| format!("'{s}' is not a duration (try 15s, 500ms or 2m)"))?;
     if !(v.is_finite() && v > 0.0 && v * scale <= 86_400.0) {
         return Err(format!("'{s}' must be between 0 and 24 hours"));
+    }
+    Ok(Duration::from_secs_f64(v * scale))
+}
+
+/// An age: `30m`, `12h`, `7d`, `90s`, or plain seconds; at least 0.
+fn parse_age(s: &str) -> Result<Duration, String> {
+    let (num, scale) = if let Some(n) = s.strip_suffix('d') {
+        (n, 86_400.0)
+    } else if let Some(n) = s.strip_suffix('h') {
+        (n, 3600.0)
+    } else if let Some(n) = s.strip_suffix('m') {
+        (n, 60.0)
+    } else if let Some(n) = s.strip_suffix('s') {
+        (n, 1.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not an age (try 7d, 12h, 30m or 90s)"))?;
+    if !(v.is_finite() && v >= 0.0 && v * scale <= 100.0 * 365.0 * 86_400.0) {
+        return Err(format!("'{s}' must be between 0 and 100 years"));
     }
     Ok(Duration::from_secs_f64(v * scale))
 }
@@ -187,6 +241,10 @@ fn main() -> anyhow::Result<()> {
                     data_dir: a.data_dir,
                     data_roots: a.data_roots,
                     heartbeat_timeout: a.heartbeat_timeout,
+                    limits: admission::Limits {
+                        max_jobs: a.max_jobs,
+                        worker_memory_bytes: a.worker_memory_gib << 30,
+                    },
                 };
                 let token = Token::from_env().context("reading the service token")?;
                 let token = match (token, a.no_auth) {
@@ -206,6 +264,12 @@ fn main() -> anyhow::Result<()> {
                         max_rps: a.max_rps,
                         max_burst: a.max_burst,
                     },
+                    connections: ConnectionLimits {
+                        max_connections: a.max_connections,
+                        handshake_timeout: a.handshake_timeout,
+                        max_streams: a.max_streams,
+                        ..ConnectionLimits::default()
+                    },
                 };
                 serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token), options).await
             }
@@ -223,6 +287,10 @@ fn main() -> anyhow::Result<()> {
             Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
             Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,
             Command::Cancel { job, conn } => client_commands::cancel(&conn.coordinator, &job).await,
+            Command::Delete { job, conn } => client_commands::delete(&conn.coordinator, &job).await,
+            Command::Prune { older_than, conn } => {
+                client_commands::prune(&conn.coordinator, older_than).await
+            }
             Command::Export {
                 job,
                 branch,
@@ -242,8 +310,18 @@ fn main() -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_duration;
+    use super::{parse_age, parse_duration};
     use std::time::Duration;
+
+    #[test]
+    fn ages_parse_with_units() {
+        assert_eq!(parse_age("7d").unwrap(), Duration::from_secs(7 * 86_400));
+        assert_eq!(parse_age("12h").unwrap(), Duration::from_secs(12 * 3600));
+        assert_eq!(parse_age("30m").unwrap(), Duration::from_secs(1800));
+        assert_eq!(parse_age("0").unwrap(), Duration::ZERO);
+        assert!(parse_age("-1d").is_err());
+        assert!(parse_age("later").is_err());
+    }
 
     #[test]
     fn durations_parse_with_units() {

@@ -94,6 +94,33 @@ impl CheckedPrediction {
         Some((first(&p.depth)?, first(&p.log_sigma)?))
     }
 
+    /// The first sample alone, in buffers of its own (so that keeping it does not keep the whole batch's
+    /// bytes alive); itself when it holds one sample or none.
+    pub fn first_sample_only(&self) -> CheckedPrediction {
+        let p = &self.0;
+        let Some(bytes) = (p.height as usize)
+            .checked_mul(p.width as usize)
+            .and_then(|n| n.checked_mul(2))
+        else {
+            return self.clone();
+        };
+        if p.batch <= 1 {
+            return self.clone();
+        }
+        // The check made sure that batch × height × width × 2 bytes exist, so one sample's bytes fit.
+        let copy = |b: &Bytes| Bytes::copy_from_slice(&b[..bytes.min(b.len())]);
+        CheckedPrediction(pb::Prediction {
+            step: p.step,
+            sample_ids: p.sample_ids.iter().take(1).cloned().collect(),
+            batch: 1,
+            height: p.height,
+            width: p.width,
+            dtype: p.dtype,
+            depth: copy(&p.depth),
+            log_sigma: copy(&p.log_sigma),
+        })
+    }
+
     pub fn into_inner(self) -> pb::Prediction {
         self.0
     }
@@ -106,5 +133,36 @@ fn header(p: &pb::Prediction) -> Header<'_> {
         batch: p.batch.into(),
         height: p.height.into(),
         width: p.width.into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::encode_f16;
+
+    #[test]
+    fn the_first_sample_alone_is_a_checked_prediction_of_its_own() {
+        let depth: Vec<f32> = (1..=12).map(|v| v as f32).collect();
+        let p = CheckedPrediction::check(pb::Prediction {
+            step: 3,
+            sample_ids: vec!["a".into(), "b".into()],
+            batch: 2,
+            height: 2,
+            width: 3,
+            dtype: pb::Dtype::F16 as i32,
+            depth: encode_f16(&depth),
+            log_sigma: encode_f16(&[0.5; 12]),
+        })
+        .unwrap();
+        let one = p.first_sample_only();
+        assert_eq!((one.batch(), one.height(), one.width()), (1, 2, 3));
+        assert_eq!(one.sample_ids(), ["a".to_string()]);
+        assert_eq!(one.depth().len(), 12);
+        assert_eq!(one.decode().depth, depth[..6].to_vec());
+        assert_eq!(one.first_sample(), p.first_sample());
+        // It passes the check on its own.
+        CheckedPrediction::check(one.clone().into_inner()).unwrap();
+        assert_eq!(one.first_sample_only(), one);
     }
 }

@@ -20,7 +20,7 @@ fn calls_without_the_token_are_refused_and_the_refusal_never_logs_it() {
         let mut c = cluster.jobs_with(token).unwrap();
         let err = cluster
             .rt
-            .block_on(c.list_jobs(pb::ListJobsRequest {}))
+            .block_on(c.list_jobs(pb::ListJobsRequest::default()))
             .unwrap_err();
         assert_eq!(err.code(), tonic::Code::Unauthenticated, "{err:?}");
         assert!(err.message().contains("MDD_TOKEN"), "{}", err.message());
@@ -60,7 +60,7 @@ fn calls_without_the_token_are_refused_and_the_refusal_never_logs_it() {
     let mut ok = cluster.jobs().unwrap();
     let jobs = cluster
         .rt
-        .block_on(ok.list_jobs(pb::ListJobsRequest {}))
+        .block_on(ok.list_jobs(pb::ListJobsRequest::default()))
         .unwrap()
         .into_inner()
         .jobs;

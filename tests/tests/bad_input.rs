@@ -113,7 +113,7 @@ fn malformed_specs_are_refused_naming_the_key_and_nothing_is_stored() {
     let mut c = cluster.jobs().unwrap();
     let jobs = cluster
         .rt
-        .block_on(c.list_jobs(pb::ListJobsRequest {}))
+        .block_on(c.list_jobs(pb::ListJobsRequest::default()))
         .unwrap()
         .into_inner()
         .jobs;

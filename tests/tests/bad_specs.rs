@@ -49,7 +49,7 @@ fn bad_specs_are_refused_naming_the_field_and_nothing_is_stored() {
     let mut c = cluster.jobs().unwrap();
     let jobs = cluster
         .rt
-        .block_on(c.list_jobs(pb::ListJobsRequest {}))
+        .block_on(c.list_jobs(pb::ListJobsRequest::default()))
         .unwrap()
         .into_inner()
         .jobs;
@@ -69,7 +69,7 @@ fn bad_specs_are_refused_naming_the_field_and_nothing_is_stored() {
     let id = cluster.submit(&good).unwrap();
     let jobs = cluster
         .rt
-        .block_on(c.list_jobs(pb::ListJobsRequest {}))
+        .block_on(c.list_jobs(pb::ListJobsRequest::default()))
         .unwrap()
         .into_inner()
         .jobs;

@@ -439,7 +439,7 @@ fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
     let mut passed = 0;
     let refused = cluster.rt.block_on(async {
         for _ in 0..200 {
-            match noisy.list_jobs(pb::ListJobsRequest {}).await {
+            match noisy.list_jobs(pb::ListJobsRequest::default()).await {
                 Ok(_) => passed += 1,
                 Err(s) => return Some(s),
             }
@@ -464,12 +464,16 @@ fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
     for _ in 0..5 {
         cluster
             .rt
-            .block_on(quiet.list_jobs(pb::ListJobsRequest {}))
+            .block_on(quiet.list_jobs(pb::ListJobsRequest::default()))
             .unwrap();
     }
     // (At 2/s at most one token can have come back meanwhile, so two more calls cannot both pass.)
     let still: Vec<_> = (0..2)
-        .map(|_| cluster.rt.block_on(noisy.list_jobs(pb::ListJobsRequest {})))
+        .map(|_| {
+            cluster
+                .rt
+                .block_on(noisy.list_jobs(pb::ListJobsRequest::default()))
+        })
         .collect();
     assert!(
         still
@@ -481,7 +485,7 @@ fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
     std::thread::sleep(Duration::from_millis(1200));
     cluster
         .rt
-        .block_on(noisy.list_jobs(pb::ListJobsRequest {}))
+        .block_on(noisy.list_jobs(pb::ListJobsRequest::default()))
         .unwrap();
     let log = cluster.coordinator.log();
     assert!(log.contains("over the request-rate limit"), "{log}");

@@ -56,7 +56,7 @@ fn list(cluster: &Cluster) -> Vec<pb::JobStatus> {
     let mut c = cluster.jobs().unwrap();
     cluster
         .rt
-        .block_on(c.list_jobs(pb::ListJobsRequest {}))
+        .block_on(c.list_jobs(pb::ListJobsRequest::default()))
         .unwrap()
         .into_inner()
         .jobs

@@ -71,7 +71,7 @@ fn a_mutual_job_runs_over_tls_and_clients_without_the_right_ca_are_refused() {
     let mut anonymous = cluster.jobs_with(None).unwrap();
     let err = cluster
         .rt
-        .block_on(anonymous.list_jobs(pb::ListJobsRequest {}))
+        .block_on(anonymous.list_jobs(pb::ListJobsRequest::default()))
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::Unauthenticated, "{err:?}");
 
@@ -85,7 +85,7 @@ fn a_mutual_job_runs_over_tls_and_clients_without_the_right_ca_are_refused() {
             ch,
             Some(mdd_e2e::test_token()),
         ));
-        anyhow::Ok(c.list_jobs(pb::ListJobsRequest {}).await?)
+        anyhow::Ok(c.list_jobs(pb::ListJobsRequest::default()).await?)
     });
     assert!(plain.is_err(), "a plaintext call was answered over TLS");
     // The CLI with an http:// URL says to use https://.

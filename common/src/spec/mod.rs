@@ -18,7 +18,7 @@ pub use branch::{AugmentSpec, BranchSpec};
 pub use dataset::{DataSource, DatasetSpec, SparseKind};
 pub use loss::{DistillVariant, LossSpec, UnsupMode};
 pub use model::{EncoderSpec, ModelSpec};
-pub use schedule::ScheduleSpec;
+pub use schedule::{keep_best_metrics, ScheduleSpec, MAX_LR_DECAY_STEPS};
 
 /// Largest spec text accepted, in bytes.
 pub const MAX_SPEC_BYTES: usize = 64 * 1024;

@@ -1,9 +1,19 @@
-//! `[schedule]`: the optimiser (Adam and its step decay), the job's length and batch size, and how often a
-//! branch reports, checkpoints, evaluates and waits for its peer.
+//! `[schedule]`: the optimiser (Adam and its step decay), the job's length and batch size, how often a
+//! branch reports, checkpoints, evaluates and waits for its peer, which checkpoints the coordinator keeps,
+//! and how often a job may be restarted.
 
 use serde::{Deserialize, Serialize};
 
 use super::SpecError;
+use crate::metrics::DEPTH_METRIC_NAMES;
+
+/// Most entries of `lr_decay_steps` (a job's status carries its spec).
+pub const MAX_LR_DECAY_STEPS: usize = 64;
+
+/// The validation metrics `keep_best` may name: the depth metrics and the uncertainty's AUSE / AURG.
+pub fn keep_best_metrics() -> impl Iterator<Item = &'static str> {
+    DEPTH_METRIC_NAMES.into_iter().chain(["ause", "aurg"])
+}
 
 /// Optimiser and schedule.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -29,6 +39,13 @@ pub struct ScheduleSpec {
     pub max_bad_steps: u32,
     /// Seconds a branch waits for its peer's predictions before the step fails.
     pub exchange_timeout_s: f64,
+    /// Checkpoint pairs the coordinator keeps: the newest N (older ones are deleted as new pairs complete).
+    pub keep_checkpoints: u32,
+    /// Also keep the pair with the best value of this validation metric (`abs_rel`, …, `a3`, `ause`,
+    /// `aurg`) among the evaluated ones; empty = none.
+    pub keep_best: String,
+    /// Restarts (resumes after a lost worker or a coordinator restart) before the job fails instead.
+    pub max_restarts: u32,
 }
 
 impl Default for ScheduleSpec {
@@ -47,6 +64,9 @@ impl Default for ScheduleSpec {
             eval_every: 200,
             max_bad_steps: 5,
             exchange_timeout_s: 120.0,
+            keep_checkpoints: 3,
+            keep_best: "abs_rel".into(),
+            max_restarts: 10,
         }
     }
 }
@@ -92,6 +112,12 @@ impl ScheduleSpec {
                 "must be in (0, 1]",
             ));
         }
+        if self.lr_decay_steps.len() > MAX_LR_DECAY_STEPS {
+            return Err(SpecError::new(
+                "schedule.lr_decay_steps",
+                format!("at most {MAX_LR_DECAY_STEPS} steps"),
+            ));
+        }
         if self.lr_decay_steps.windows(2).any(|w| w[0] >= w[1]) {
             return Err(SpecError::new(
                 "schedule.lr_decay_steps",
@@ -117,6 +143,29 @@ impl ScheduleSpec {
             return Err(SpecError::new(
                 "schedule.exchange_timeout_s",
                 "must be in (0, 3600]",
+            ));
+        }
+        if self.keep_checkpoints == 0 || self.keep_checkpoints > 1000 {
+            return Err(SpecError::new(
+                "schedule.keep_checkpoints",
+                "must be between 1 and 1000",
+            ));
+        }
+        if !self.keep_best.is_empty() && !keep_best_metrics().any(|m| m == self.keep_best) {
+            let names: Vec<&str> = keep_best_metrics().collect();
+            return Err(SpecError::new(
+                "schedule.keep_best",
+                format!(
+                    "'{}' is not a validation metric: expected one of {} or \"\"",
+                    self.keep_best.chars().take(32).collect::<String>(),
+                    names.join(", ")
+                ),
+            ));
+        }
+        if self.max_restarts > 1000 {
+            return Err(SpecError::new(
+                "schedule.max_restarts",
+                "must be at most 1000",
             ));
         }
         Ok(())

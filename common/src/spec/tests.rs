@@ -183,6 +183,9 @@ fn bad_values_name_their_field() {
         ("[model]\nscales = 5\n", "model.scales"),
         ("[unsup.augment]\nhue = 0.9\n", "unsup.augment"),
         ("[sup.augment]\np_flip = 2.0\n", "sup.augment"),
+        ("[schedule]\nkeep_checkpoints = 0\n", "schedule.keep_checkpoints"),
+        ("[schedule]\nkeep_best = \"speed\"\n", "schedule.keep_best"),
+        ("[schedule]\nmax_restarts = 5000\n", "schedule.max_restarts"),
     ];
     for (text, field) in cases {
         let err = JobSpec::from_toml(text)
@@ -219,4 +222,28 @@ fn a_sup_table_keeps_the_sup_branch_defaults_it_does_not_set() {
     let mut off = JobSpec::default();
     off.sup.augment.instance_noise = false;
     assert_eq!(JobSpec::from_toml(&off.to_toml()).unwrap(), off);
+}
+
+#[test]
+fn retention_and_restart_settings_default_and_bound() {
+    let s = ScheduleSpec::default();
+    assert_eq!(
+        (s.keep_checkpoints, s.keep_best.as_str(), s.max_restarts),
+        (3, "abs_rel", 10)
+    );
+    for ok in ["", "a1", "ause", "aurg"] {
+        let text = format!("[schedule]\nkeep_best = \"{ok}\"\n");
+        JobSpec::from_toml(&text).unwrap().validate(&[]).unwrap();
+    }
+    // A padded decay list would make every job status carry it: refused past the cap.
+    let steps: Vec<String> = (1..=MAX_LR_DECAY_STEPS + 1)
+        .map(|i| i.to_string())
+        .collect();
+    let text = format!("[schedule]\nlr_decay_steps = [{}]\n", steps.join(", "));
+    let err = JobSpec::from_toml(&text)
+        .unwrap()
+        .validate(&[])
+        .unwrap_err();
+    assert_eq!(err.field, "schedule.lr_decay_steps");
+    assert!(err.message.contains("at most 64"), "{err}");
 }

@@ -168,6 +168,11 @@ pub async fn run(args: BenchArgs) -> anyhow::Result<()> {
             data_dir: dir.path().to_path_buf(),
             data_roots: vec![],
             heartbeat_timeout: Duration::from_secs(60),
+            // Nothing trains here: only the message limit applies to the shape.
+            limits: crate::state::admission::Limits {
+                worker_memory_bytes: u64::MAX,
+                ..Default::default()
+            },
         },
         "127.0.0.1:0".parse()?,
         "127.0.0.1:0".parse()?,

@@ -1,5 +1,5 @@
-//! The client commands (`submit`, `jobs`, `status`, `watch`, `cancel`, `export`): gRPC calls to a running
-//! coordinator, printed for people.
+//! The client commands (`submit`, `jobs`, `status`, `watch`, `cancel`, `delete`, `prune`, `export`): gRPC
+//! calls to a running coordinator, printed for people.
 
 use crate::sweep::report::{Split, SweepReport};
 use anyhow::{bail, Context};
@@ -132,15 +132,33 @@ pub async fn submit(url: &str, file: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Every job the coordinator holds, page by page (each page is a bounded message whatever the store holds).
+pub async fn list_all_jobs(
+    c: &mut JobServiceClient<AuthChannel>,
+) -> anyhow::Result<Vec<pb::JobStatus>> {
+    let mut jobs = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let page = c
+            .list_jobs(pb::ListJobsRequest {
+                page_size: 0,
+                page_token,
+            })
+            .await
+            .map_err(|s| refused("listing jobs", s))?
+            .into_inner();
+        jobs.extend(page.jobs);
+        if page.next_page_token.is_empty() {
+            return Ok(jobs);
+        }
+        page_token = page.next_page_token;
+    }
+}
+
 /// Print a sweep's results (Markdown table, or JSON).
 pub async fn report(url: &str, sweep: &str, split: Split, json: bool) -> anyhow::Result<()> {
     let mut c = connect(url).await?;
-    let jobs = c
-        .list_jobs(pb::ListJobsRequest {})
-        .await
-        .map_err(|s| refused("listing jobs", s))?
-        .into_inner()
-        .jobs;
+    let jobs = list_all_jobs(&mut c).await?;
     let Some(report) = SweepReport::build(sweep, &jobs, split) else {
         bail!("no job belongs to a sweep named '{sweep}' (`coordinator jobs` lists the jobs)");
     };
@@ -154,12 +172,7 @@ pub async fn report(url: &str, sweep: &str, split: Split, json: bool) -> anyhow:
 
 pub async fn jobs(url: &str) -> anyhow::Result<()> {
     let mut c = connect(url).await?;
-    let jobs = c
-        .list_jobs(pb::ListJobsRequest {})
-        .await
-        .map_err(|s| refused("listing jobs", s))?
-        .into_inner()
-        .jobs;
+    let jobs = list_all_jobs(&mut c).await?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -308,6 +321,45 @@ pub async fn cancel(url: &str, job_id: &str) -> anyhow::Result<()> {
         .map_err(|s| refused("cancel", s))?
         .into_inner();
     println!("{} {}", j.job_id, state_name(j.state));
+    Ok(())
+}
+
+/// Delete a finished job and everything stored for it.
+pub async fn delete(url: &str, job_id: &str) -> anyhow::Result<()> {
+    let mut c = connect(url).await?;
+    let r = c
+        .delete_job(pb::DeleteJobRequest {
+            job_id: job_id.to_string(),
+        })
+        .await
+        .map_err(|s| refused("delete", s))?
+        .into_inner();
+    println!(
+        "{} deleted ({} checkpoints, {} bytes)",
+        r.job_id, r.checkpoints, r.bytes
+    );
+    Ok(())
+}
+
+/// Delete every finished job last updated more than `older_than` ago; prints their ids.
+pub async fn prune(url: &str, older_than: std::time::Duration) -> anyhow::Result<()> {
+    let mut c = connect(url).await?;
+    let r = c
+        .prune_jobs(pb::PruneJobsRequest {
+            older_than_s: older_than.as_secs_f64(),
+        })
+        .await
+        .map_err(|s| refused("prune", s))?
+        .into_inner();
+    for id in &r.job_ids {
+        println!("{id}");
+    }
+    eprintln!(
+        "{} finished jobs deleted ({} checkpoints, {} bytes)",
+        r.job_ids.len(),
+        r.checkpoints,
+        r.bytes
+    );
     Ok(())
 }
 

@@ -138,6 +138,7 @@ pub(crate) async fn start_local(
         data_dir: data_dir.to_path_buf(),
         data_roots: vec![],
         heartbeat_timeout: Duration::from_secs(15),
+        limits: Default::default(),
     };
     let (token, generated) = match Token::from_env().context("reading the service token")? {
         Some(t) => (t, false),

@@ -1,11 +1,13 @@
-//! `coordinator serve`: the gRPC services (job, worker, reflection), the HTTP endpoints and the scheduler's
-//! clock over one shared [`Coordinator`], until SIGINT or SIGTERM. gRPC is served over TLS when a certificate
-//! and key are given, and every connection's request rate is limited (a token bucket per connection).
+//! `coordinator serve`: the gRPC services (job, worker, reflection, health), the HTTP endpoints and the
+//! scheduler's clock over one shared [`Coordinator`], until SIGINT or SIGTERM. gRPC is served over TLS when a
+//! certificate and key are given; every client's request rate is limited (a token bucket per IP address),
+//! and connections are capped, given a handshake deadline and kept alive with HTTP/2 pings.
 
 use crate::dashboard::Dashboard;
 use crate::grpc::auth::RequireToken;
+use crate::grpc::connections::{ConnectionLimits, Incoming};
 use crate::grpc::job_service::JobApi;
-use crate::grpc::rate_limit::{PerConnectionLimit, RateLimit};
+use crate::grpc::rate_limit::{PerClientLimit, RateLimit};
 use crate::grpc::worker_service::WorkerApi;
 use crate::http;
 use crate::state::{Config, Coordinator};
@@ -39,6 +41,7 @@ pub struct ServeOptions {
     /// None = plaintext.
     pub tls: Option<TlsFiles>,
     pub rate_limit: RateLimit,
+    pub connections: ConnectionLimits,
 }
 
 /// A coordinator running in this process.
@@ -117,28 +120,46 @@ pub async fn start_with(
         loop {
             tokio::select! {
                 _ = every.tick() => {
-                    if let Err(e) = clock_core.tick(Instant::now()) {
+                    let now = Instant::now();
+                    if let Err(e) = clock_core.tick(now) {
                         tracing::error!(error = %e, "scheduler tick failed");
                     }
+                    clock_core.refusals.flush_due(now);
                 }
                 _ = clock_stop.wait_for(|s| *s) => return Ok(()),
             }
         }
     }));
 
-    let reflection = tonic_reflection::server::Builder::configure()
+    // Reflection in both versions (`v1alpha` is all older tools and Python's grpcio-reflection speak).
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()
         .context("building the reflection service")?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()
+        .context("building the v1alpha reflection service")?;
     let jobs = pb::job_service_server::JobServiceServer::new(JobApi::new(core.clone()))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
     let workers = pb::worker_service_server::WorkerServiceServer::new(WorkerApi::new(core.clone()))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
+    // grpc.health.v1.Health, for load balancers and Kubernetes gRPC probes: it answers without the token.
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health
+        .set_serving::<pb::job_service_server::JobServiceServer<JobApi>>()
+        .await;
+    health
+        .set_serving::<pb::worker_service_server::WorkerServiceServer<WorkerApi>>()
+        .await;
     if !auth.enabled() {
         tracing::warn!("authentication is off (--no-auth): anyone who reaches {grpc_addr} can submit jobs and register workers");
     }
+    let auth = auth.with_refusals(core.refusals.clone());
     let mut builder = tonic::transport::Server::builder();
     if let (Some(tls), Some(files)) = (tls, &options.tls) {
         builder = builder.tls_config(tls).with_context(|| {
@@ -151,27 +172,52 @@ pub async fn start_with(
         })?;
     }
     let limit = options.rate_limit;
-    // Every service, reflection included, behind the per-connection rate limit (first, so that a flood of
-    // unauthenticated calls is cut off as cheaply as any other) and then the bearer-token check.
+    let conn = options.connections;
+    // Every service, health included, behind the per-client rate limit (first, so that a flood of
+    // unauthenticated calls is cut off as cheaply as any other); every service but health behind the token.
+    use tonic::service::interceptor::InterceptedService;
     let grpc = builder
         .initial_stream_window_size(STREAM_WINDOW)
         .initial_connection_window_size(CONNECTION_WINDOW)
         .max_frame_size(MAX_FRAME)
+        .http2_keepalive_interval(Some(conn.keepalive_interval))
+        .http2_keepalive_timeout(Some(conn.keepalive_timeout))
+        .max_concurrent_streams(Some(conn.max_streams))
+        .concurrency_limit_per_connection(conn.max_streams as usize)
+        .timeout(conn.request_timeout)
         .layer(tonic::service::InterceptorLayer::new(
-            PerConnectionLimit::new(limit),
+            PerClientLimit::with_refusals(limit, core.refusals.clone()),
         ))
-        .layer(tonic::service::InterceptorLayer::new(auth))
-        .add_service(reflection)
-        .add_service(jobs)
-        .add_service(workers);
-    let incoming =
-        tonic::transport::server::TcpIncoming::from(grpc_listener).with_nodelay(Some(true));
+        .add_service(health_service)
+        .add_service(InterceptedService::new(reflection_v1, auth.clone()))
+        .add_service(InterceptedService::new(reflection_v1alpha, auth.clone()))
+        .add_service(InterceptedService::new(jobs, auth.clone()))
+        .add_service(InterceptedService::new(workers, auth));
+    let incoming = Incoming::new(
+        grpc_listener,
+        conn,
+        core.connections.clone(),
+        core.refusals.clone(),
+    );
     core.set_grpc_serving(true);
     let grpc_stop = stop_rx.clone();
     let grpc_core = core.clone();
     tasks.push(tokio::spawn(async move {
+        let health_stop = grpc_stop.clone();
+        let draining = async move {
+            stopped(health_stop).await;
+            // Probes see the services go before the connections drain.
+            health
+                .set_not_serving::<pb::job_service_server::JobServiceServer<JobApi>>()
+                .await;
+            health
+                .set_not_serving::<pb::worker_service_server::WorkerServiceServer<WorkerApi>>()
+                .await;
+        };
         let r = grpc
-            .serve_with_incoming_shutdown(incoming, stopped(grpc_stop))
+            .serve_with_incoming_shutdown(incoming, async move {
+                draining.await;
+            })
             .await;
         grpc_core.set_grpc_serving(false);
         r.context("the gRPC server failed")
@@ -188,7 +234,7 @@ pub async fn start_with(
             .context("the HTTP server failed")
     }));
 
-    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), tls = options.tls.is_some(), max_rps = limit.max_rps, max_burst = limit.max_burst, "coordinator serving");
+    tracing::info!(%grpc_addr, %http_addr, data_dir = %config.data_dir.display(), tls = options.tls.is_some(), max_rps = limit.max_rps, max_burst = limit.max_burst, max_connections = conn.max_connections, max_jobs = config.limits.max_jobs, "coordinator serving");
     Ok(Running {
         core,
         grpc_addr,

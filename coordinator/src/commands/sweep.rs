@@ -109,12 +109,9 @@ pub async fn run(args: SweepArgs) -> anyhow::Result<()> {
             }
         }
         workers.check_alive()?;
-        let jobs: Vec<pb::JobStatus> = client
-            .list_jobs(pb::ListJobsRequest {})
+        let jobs: Vec<pb::JobStatus> = client::list_all_jobs(&mut client)
             .await
             .context("listing the sweep's jobs")?
-            .into_inner()
-            .jobs
             .into_iter()
             .filter(|j| ids.contains(&j.job_id))
             .collect();

@@ -19,6 +19,13 @@ impl ApiError {
         }
     }
 
+    pub fn unavailable(message: impl Into<String>) -> ApiError {
+        ApiError {
+            status: StatusCode::SERVICE_UNAVAILABLE,
+            message: message.into(),
+        }
+    }
+
     pub fn not_found(message: impl Into<String>) -> ApiError {
         ApiError {
             status: StatusCode::NOT_FOUND,
@@ -33,6 +40,7 @@ impl From<CoordError> for ApiError {
             CoordError::NotFound(_) => StatusCode::NOT_FOUND,
             CoordError::Invalid(_) | CoordError::InvalidSpec(_) => StatusCode::BAD_REQUEST,
             CoordError::Stale(_) => StatusCode::CONFLICT,
+            CoordError::Quota(_) => StatusCode::SERVICE_UNAVAILABLE,
             CoordError::Exchange(_) | CoordError::Store(_) | CoordError::Blob(_) => {
                 tracing::error!(error = %e, "dashboard request failed");
                 StatusCode::INTERNAL_SERVER_ERROR

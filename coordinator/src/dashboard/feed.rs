@@ -27,6 +27,12 @@ pub async fn run(
             },
             _ = stop.wait_for(|s| *s) => return Ok(()),
         };
+        // A deleted job's status event: its pictures go too.
+        if let Event::Status { job_id } = &*ev {
+            if dash.core.registry().job(job_id).is_err() {
+                dash.galleries.remove(job_id);
+            }
+        }
         if let Event::Metrics(m) = &*ev {
             dash.progress.observe(m);
             if let Err(e) = render_row(&dash, m).await {

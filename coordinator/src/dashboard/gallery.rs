@@ -1,8 +1,9 @@
 //! Sample rows over training, in memory: per job the latest row and at most [`ROWS_PER_JOB`] rows spread over
 //! the job's steps (the live convergence figure). Rows are due every `stride` steps, where the stride spreads
 //! the capacity over the job's planned steps; the last step is always kept; when more rows arrive than fit,
-//! every other one goes and the stride doubles. At most [`JOBS`] jobs keep galleries (the least recently
-//! updated one is dropped). Nothing here survives a coordinator restart.
+//! every other one goes and the stride doubles. At most [`JOBS`] jobs keep galleries, holding at most
+//! [`BUDGET_BYTES`] of pictures in all (the least recently updated jobs are dropped first). Nothing here
+//! survives a coordinator restart.
 
 use super::sample_row::SampleRow;
 use std::collections::HashMap;
@@ -10,6 +11,12 @@ use std::sync::{Arc, Mutex};
 
 pub const ROWS_PER_JOB: usize = 12;
 pub const JOBS: usize = 64;
+/// Bytes of pictures all galleries hold at most.
+pub const BUDGET_BYTES: usize = 256 << 20;
+
+fn row_bytes(row: &SampleRow) -> usize {
+    row.images.iter().map(|(_, p)| p.png.len()).sum()
+}
 
 /// One job's rows.
 #[derive(Clone, Debug)]
@@ -75,6 +82,17 @@ impl Gallery {
         &self.kept
     }
 
+    /// Bytes of the pictures this gallery holds (the latest row counted once when it is also kept).
+    pub fn bytes(&self) -> usize {
+        let kept: usize = self.kept.iter().map(|r| row_bytes(r)).sum();
+        let latest = self
+            .latest
+            .as_ref()
+            .filter(|l| !self.kept.iter().any(|k| Arc::ptr_eq(k, l)))
+            .map_or(0, |l| row_bytes(l));
+        kept + latest
+    }
+
     /// The latest row or a kept one of `step`.
     pub fn row(&self, step: u64) -> Option<&Arc<SampleRow>> {
         self.latest
@@ -90,12 +108,26 @@ struct Entry {
 }
 
 /// Every job's gallery.
-#[derive(Default)]
 pub struct Galleries {
     inner: Mutex<(HashMap<String, Entry>, u64)>,
+    budget: usize,
+}
+
+impl Default for Galleries {
+    fn default() -> Galleries {
+        Galleries::with_budget(BUDGET_BYTES)
+    }
 }
 
 impl Galleries {
+    /// Galleries holding at most `budget` bytes of pictures in all.
+    pub fn with_budget(budget: usize) -> Galleries {
+        Galleries {
+            inner: Mutex::new((HashMap::new(), 0)),
+            budget,
+        }
+    }
+
     /// Add a row to a job's gallery (made for `steps_total` planned steps when new).
     pub fn offer(&self, job_id: &str, steps_total: u64, row: SampleRow) {
         let mut guard = self.inner.lock().expect("gallery lock");
@@ -117,6 +149,34 @@ impl Galleries {
         });
         entry.touched = now;
         entry.gallery.offer(Arc::new(row));
+        // Over the budget: the stalest other jobs go first; the job just updated keeps its gallery.
+        while map.values().map(|e| e.gallery.bytes()).sum::<usize>() > self.budget {
+            let Some(oldest) = map
+                .iter()
+                .filter(|(k, _)| k.as_str() != job_id)
+                .min_by_key(|(_, e)| e.touched)
+                .map(|(k, _)| k.clone())
+            else {
+                break;
+            };
+            map.remove(&oldest);
+        }
+    }
+
+    /// Bytes of pictures held in all.
+    pub fn bytes(&self) -> usize {
+        self.inner
+            .lock()
+            .expect("gallery lock")
+            .0
+            .values()
+            .map(|e| e.gallery.bytes())
+            .sum()
+    }
+
+    /// Forget a job's gallery (the job was deleted).
+    pub fn remove(&self, job_id: &str) {
+        self.inner.lock().expect("gallery lock").0.remove(job_id);
     }
 
     /// A copy of a job's gallery (rows are shared, not copied).
@@ -202,6 +262,39 @@ mod tests {
         }
         g.offer(Arc::new(row(3)));
         assert_eq!(steps(&g), vec![0, 1, 2, 3]);
+    }
+
+    fn row_of(step: u64, bytes: usize) -> SampleRow {
+        let picture = super::super::images::Picture {
+            png: vec![0u8; bytes].into(),
+            width: 1,
+            height: 1,
+        };
+        SampleRow {
+            images: vec![(super::super::sample_row::ImageKind::Input, picture)],
+            ..row(step)
+        }
+    }
+
+    #[test]
+    fn the_galleries_stay_within_their_byte_budget() {
+        // A budget of 10 rows of 100 bytes: three jobs offering 6 rows each keep at most 10 rows in all, the
+        // most recently updated job's first.
+        let all = Galleries::with_budget(1000);
+        for j in 0..3 {
+            for s in 0..6 {
+                all.offer(&format!("job-{j}"), 6, row_of(s, 100));
+                assert!(all.bytes() <= 1000, "{}", all.bytes());
+            }
+        }
+        assert!(all.get("job-0").is_none());
+        assert_eq!(all.get("job-2").unwrap().rows().len(), 6);
+        assert_eq!(all.get("job-2").unwrap().bytes(), 600);
+        all.remove("job-2");
+        assert!(all.bytes() <= 400);
+        // One job alone over the budget keeps its gallery (its rows are bounded by ROWS_PER_JOB).
+        all.offer("big", 6, row_of(0, 5000));
+        assert_eq!(all.bytes(), 5000);
     }
 
     #[test]

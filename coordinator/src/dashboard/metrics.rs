@@ -1,6 +1,6 @@
 //! `GET /metrics`: the coordinator in Prometheus text format — jobs by state, each job's steps, latest losses,
-//! learning rate, step time, exchange wait and validation metrics, the exchange latency histogram, and workers
-//! by branch and state.
+//! learning rate, step time, exchange wait and validation metrics, the exchange latency histogram, workers
+//! by branch and state, and what the service refused.
 
 use super::exposition::Exposition;
 use super::progress::ProgressTracker;
@@ -134,7 +134,31 @@ pub fn render(core: &Coordinator, progress: &ProgressTracker) -> Result<String, 
             w.heartbeat_age_s,
         );
     }
+    write_refusals(&mut e, core);
     Ok(e.finish())
+}
+
+/// What the service refused, and the connections it holds.
+fn write_refusals(e: &mut Exposition, core: &Coordinator) {
+    use crate::state::refusals::Reason;
+    e.family(
+        "mdd_refused_total",
+        "counter",
+        "Refused gRPC calls (unauthenticated, rate_limited), gRPC connections (connection_limit, handshake_timeout) and dashboard event streams (event_streams).",
+    );
+    for r in Reason::ALL {
+        e.sample(
+            "mdd_refused_total",
+            &[("reason", r.as_str())],
+            core.refusals.count(r) as f64,
+        );
+    }
+    e.family(
+        "mdd_grpc_connections",
+        "gauge",
+        "gRPC connections held now.",
+    );
+    e.sample("mdd_grpc_connections", &[], core.connections.count() as f64);
 }
 
 /// A gauge family of one scalar of a metric point: (name, help, the value).

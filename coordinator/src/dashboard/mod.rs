@@ -42,6 +42,8 @@ pub struct Dashboard {
     rows: broadcast::Sender<String>,
     /// Set when the coordinator stops: live streams end.
     stop: watch::Receiver<bool>,
+    /// Places for live event streams ([`sse::MAX_STREAMS`]); one more is refused.
+    streams: Arc<tokio::sync::Semaphore>,
 }
 
 impl Dashboard {
@@ -58,6 +60,7 @@ impl Dashboard {
             galleries: Galleries::default(),
             rows: broadcast::channel(256).0,
             stop: stop.clone(),
+            streams: Arc::new(tokio::sync::Semaphore::new(sse::MAX_STREAMS)),
         });
         dash.seed_progress();
         let task = tokio::spawn(feed::run(dash.clone(), events, stop));

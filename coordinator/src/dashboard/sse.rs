@@ -8,7 +8,8 @@
 //! - `samples`: the sample rows changed (the body is `/api/jobs/{id}/samples`)
 //! - `resync`: events were missed (a slow reader): fetch everything again
 //!
-//! The stream ends when the coordinator shuts down, so that a graceful shutdown never waits on a browser.
+//! The stream ends when the coordinator shuts down, so that a graceful shutdown never waits on a browser. At
+//! most [`MAX_STREAMS`] are open at once; one more is answered 503.
 
 use super::api::samples_view;
 use super::api_error::ApiError;
@@ -29,18 +30,36 @@ use tokio_stream::Stream;
 /// Status events come with nearly every report (progress, exchange counts): send at most one per this.
 pub const STATUS_EVERY: Duration = Duration::from_millis(750);
 
+/// Live event streams open at once, over all jobs.
+pub const MAX_STREAMS: usize = 256;
+
 type Tx = mpsc::Sender<Result<SseEvent, Infallible>>;
 
 pub async fn job_events(
     State(dash): State<Arc<Dashboard>>,
     Path(id): Path<String>,
 ) -> Result<Sse<impl Stream<Item = Result<SseEvent, Infallible>>>, ApiError> {
+    let Ok(place) = dash.streams.clone().try_acquire_owned() else {
+        dash.core.refusals.refuse(
+            crate::state::refusals::Reason::EventStreams,
+            "too many event streams",
+            None,
+            std::time::Instant::now(),
+        );
+        return Err(ApiError::unavailable(format!(
+            "{MAX_STREAMS} live streams are open already; try again later"
+        )));
+    };
     // Subscribe before reading the status, so nothing between the two is lost.
     let events = dash.core.events.subscribe();
     let rows = dash.rows.subscribe();
     views::job_summary(&dash.core, &dash.progress, &id)?;
     let (tx, rx) = mpsc::channel(256);
-    tokio::spawn(forward(dash, id, events, rows, tx));
+    tokio::spawn(async move {
+        forward(dash, id, events, rows, tx).await;
+        // The place is free again once the stream has ended.
+        drop(place);
+    });
     Ok(Sse::new(ReceiverStream::new(rx)).keep_alive(KeepAlive::default()))
 }
 
@@ -157,6 +176,7 @@ mod tests {
             data_dir: dir.path().to_path_buf(),
             data_roots: vec![],
             heartbeat_timeout: Duration::from_secs(5),
+            limits: Default::default(),
         };
         let any = "127.0.0.1:0".parse().unwrap();
         let running = serve::start(config, any, any, crate::grpc::auth::RequireToken::new(None))
@@ -195,6 +215,7 @@ mod tests {
             data_dir: dir.path().to_path_buf(),
             data_roots: vec![],
             heartbeat_timeout: Duration::from_secs(5),
+            limits: Default::default(),
         };
         let any = "127.0.0.1:0".parse().unwrap();
         let running = serve::start(config, any, any, crate::grpc::auth::RequireToken::new(None))

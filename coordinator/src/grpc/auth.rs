@@ -1,30 +1,38 @@
-//! The coordinator's side of the bearer token: every gRPC call (jobs, workers, reflection) must carry it.
-//! A refusal answers `Unauthenticated` and is logged with the caller's address and the reason, never the
+//! The coordinator's side of the bearer token: every gRPC call of the job and worker services and of
+//! reflection must carry it (the health service answers without it). A refusal answers `Unauthenticated` and
+//! is counted and logged in aggregate ([`Refusals`]) with the caller's address and the reason, never the
 //! presented value.
 
+use crate::state::refusals::{Reason, Refusals};
 use mdd_api::auth::{check, Token};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 use tonic::{Request, Status};
 
 /// The server-side check, as a tonic interceptor. `None` = authentication switched off (`--no-auth`).
 #[derive(Clone)]
 pub struct RequireToken {
     token: Option<Token>,
-    refused: Arc<AtomicU64>,
+    refusals: Arc<Refusals>,
 }
 
 impl RequireToken {
     pub fn new(token: Option<Token>) -> RequireToken {
         RequireToken {
             token,
-            refused: Arc::new(AtomicU64::new(0)),
+            refusals: Arc::new(Refusals::default()),
         }
+    }
+
+    /// Count and log refusals in `refusals` (the coordinator's, exported in `/metrics`).
+    pub fn with_refusals(mut self, refusals: Arc<Refusals>) -> RequireToken {
+        self.refusals = refusals;
+        self
     }
 
     /// Requests refused so far.
     pub fn refused(&self) -> u64 {
-        self.refused.load(Ordering::Relaxed)
+        self.refusals.count(Reason::Unauthenticated)
     }
 
     pub fn enabled(&self) -> bool {
@@ -40,12 +48,9 @@ impl tonic::service::Interceptor for RequireToken {
         match check(token, &req) {
             Ok(()) => Ok(req),
             Err(why) => {
-                self.refused.fetch_add(1, Ordering::Relaxed);
-                let peer = req
-                    .remote_addr()
-                    .map(|a| a.to_string())
-                    .unwrap_or_else(|| "unknown".into());
-                tracing::warn!(%peer, reason = why.as_str(), "refused an unauthenticated gRPC call");
+                let peer = req.remote_addr().map(|a| a.ip());
+                self.refusals
+                    .refuse(Reason::Unauthenticated, why.as_str(), peer, Instant::now());
                 Err(Status::unauthenticated(format!(
                     "{}: give the service token (MDD_TOKEN or MDD_TOKEN_FILE)",
                     why.as_str()

@@ -22,6 +22,7 @@ impl From<CoordError> for Status {
             CoordError::InvalidSpec(_) | CoordError::Invalid(_) => Status::invalid_argument(msg),
             CoordError::NotFound(_) => Status::not_found(msg),
             CoordError::Stale(_) => Status::failed_precondition(msg),
+            CoordError::Quota(_) => Status::resource_exhausted(msg),
             CoordError::Exchange(x) => match x {
                 ExchangeError::Timeout { .. } => Status::deadline_exceeded(msg),
                 ExchangeError::Mismatch { .. } | ExchangeError::Invalid { .. } => {

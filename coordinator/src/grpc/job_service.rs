@@ -120,10 +120,56 @@ impl JobService for JobApi {
 
     async fn list_jobs(
         &self,
-        _req: Request<pb::ListJobsRequest>,
+        req: Request<pb::ListJobsRequest>,
     ) -> Result<Response<pb::ListJobsResponse>, Status> {
-        let jobs = self.core.job_views()?.iter().map(Into::into).collect();
-        Ok(Response::new(pb::ListJobsResponse { jobs }))
+        let r = req.into_inner();
+        let (views, next) = self.core.job_page(&r.page_token, r.page_size as usize)?;
+        let jobs = views
+            .iter()
+            .map(|v| {
+                let mut s = pb::JobStatus::from(v);
+                // A list stays small whatever the specs and checkpoint indexes hold; GetJob has them.
+                s.spec_toml.clear();
+                s.checkpoints.clear();
+                s
+            })
+            .collect();
+        Ok(Response::new(pb::ListJobsResponse {
+            jobs,
+            next_page_token: next.unwrap_or_default(),
+        }))
+    }
+
+    async fn delete_job(
+        &self,
+        req: Request<pb::DeleteJobRequest>,
+    ) -> Result<Response<pb::DeleteJobResponse>, Status> {
+        let job_id = req.into_inner().job_id;
+        let removed = self.core.delete_job(&job_id)?;
+        Ok(Response::new(pb::DeleteJobResponse {
+            job_id,
+            checkpoints: removed.checkpoints,
+            bytes: removed.bytes,
+        }))
+    }
+
+    async fn prune_jobs(
+        &self,
+        req: Request<pb::PruneJobsRequest>,
+    ) -> Result<Response<pb::PruneJobsResponse>, Status> {
+        let s = req.into_inner().older_than_s;
+        if !(s.is_finite() && s >= 0.0) {
+            return Err(Status::invalid_argument(
+                "older_than_s must be a finite number of seconds, at least 0",
+            ));
+        }
+        let ms = (s * 1000.0).min(i64::MAX as f64) as i64;
+        let (job_ids, removed) = self.core.prune(ms)?;
+        Ok(Response::new(pb::PruneJobsResponse {
+            job_ids,
+            checkpoints: removed.checkpoints,
+            bytes: removed.bytes,
+        }))
     }
 
     async fn cancel_job(

@@ -1,13 +1,14 @@
-//! The per-connection request-rate limit of the gRPC server: a token bucket for each client connection, keyed
-//! on the connection's remote socket address (which tonic puts in every request's extensions, plain or TLS),
-//! so one noisy connection is throttled and the others are not. Every clone of the interceptor (tonic may make
-//! one per connection, or share one) sees the same table. Buckets that have refilled completely are the same
-//! as fresh ones and are dropped in a periodic sweep, so closed connections do not pile up.
+//! The per-client request-rate limit of the gRPC server: a token bucket for each client IP address (the
+//! remote address tonic puts in every request's extensions, plain or TLS, without its port), so one noisy
+//! client is throttled however many connections it opens, and the others are not. Every clone of the
+//! interceptor (tonic may make one per connection, or share one) sees the same table. Buckets that have
+//! refilled completely are the same as fresh ones and are dropped in a periodic sweep, so clients that left do
+//! not pile up. Refusals are counted and logged in aggregate ([`Refusals`]).
 
 use crate::grpc::token_bucket::{Rate, TokenBucket};
+use crate::state::refusals::{Reason, Refusals};
 use std::collections::HashMap;
-use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::net::IpAddr;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tonic::{Request, Status};
@@ -20,7 +21,7 @@ pub const DEFAULT_MAX_BURST: u32 = 1000;
 /// How often idle buckets are looked for.
 const SWEEP_EVERY: Duration = Duration::from_secs(10);
 
-/// The limit every connection gets.
+/// The limit every client (IP address) gets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RateLimit {
     pub max_rps: u32,
@@ -45,45 +46,44 @@ impl RateLimit {
     }
 }
 
-struct Connection {
-    bucket: TokenBucket,
-    /// Refused since the last request that passed (only the first of a run is logged).
-    refused_in_a_row: u64,
-}
-
 struct Table {
-    connections: HashMap<SocketAddr, Connection>,
+    clients: HashMap<IpAddr, TokenBucket>,
     last_sweep: Instant,
 }
 
 /// The server-side limit, as a tonic interceptor.
 #[derive(Clone)]
-pub struct PerConnectionLimit {
+pub struct PerClientLimit {
     limit: RateLimit,
     table: Arc<Mutex<Table>>,
-    refused: Arc<AtomicU64>,
+    refusals: Arc<Refusals>,
 }
 
-impl PerConnectionLimit {
-    pub fn new(limit: RateLimit) -> PerConnectionLimit {
-        PerConnectionLimit {
+impl PerClientLimit {
+    pub fn new(limit: RateLimit) -> PerClientLimit {
+        PerClientLimit::with_refusals(limit, Arc::new(Refusals::default()))
+    }
+
+    /// Count and log refusals in `refusals` (the coordinator's, exported in `/metrics`).
+    pub fn with_refusals(limit: RateLimit, refusals: Arc<Refusals>) -> PerClientLimit {
+        PerClientLimit {
             limit,
             table: Arc::new(Mutex::new(Table {
-                connections: HashMap::new(),
+                clients: HashMap::new(),
                 last_sweep: Instant::now(),
             })),
-            refused: Arc::new(AtomicU64::new(0)),
+            refusals,
         }
     }
 
     /// Requests refused so far.
     pub fn refused(&self) -> u64 {
-        self.refused.load(Ordering::Relaxed)
+        self.refusals.count(Reason::RateLimited)
     }
 
-    /// Connections with a bucket right now (ones that made a request recently).
+    /// Clients with a bucket right now (ones that made a request recently).
     pub fn tracked(&self) -> usize {
-        self.lock().connections.len()
+        self.lock().clients.len()
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Table> {
@@ -92,44 +92,41 @@ impl PerConnectionLimit {
     }
 
     /// Whether a request from `peer` at `now` is within the limit.
-    pub fn admit(&self, peer: SocketAddr, now: Instant) -> Result<(), Status> {
+    pub fn admit(&self, peer: IpAddr, now: Instant) -> Result<(), Status> {
         let rate = self.limit.rate();
         let mut table = self.lock();
         if now.saturating_duration_since(table.last_sweep) >= SWEEP_EVERY {
-            table
-                .connections
-                .retain(|_, c| !c.bucket.is_full(rate, now));
+            table.clients.retain(|_, b| !b.is_full(rate, now));
             table.last_sweep = now;
         }
-        let c = table.connections.entry(peer).or_insert_with(|| Connection {
-            bucket: TokenBucket::full(rate, now),
-            refused_in_a_row: 0,
-        });
-        if c.bucket.try_take(rate, now) {
-            c.refused_in_a_row = 0;
+        let bucket = table
+            .clients
+            .entry(peer)
+            .or_insert_with(|| TokenBucket::full(rate, now));
+        if bucket.try_take(rate, now) {
             return Ok(());
         }
-        c.refused_in_a_row += 1;
-        let first = c.refused_in_a_row == 1;
         drop(table);
-        self.refused.fetch_add(1, Ordering::Relaxed);
-        if first {
-            tracing::warn!(%peer, max_rps = self.limit.max_rps, max_burst = self.limit.max_burst, "a connection is over the request-rate limit; refusing its calls until it slows down");
-        }
+        self.refusals.refuse(
+            Reason::RateLimited,
+            "over the request-rate limit",
+            Some(peer),
+            now,
+        );
         Err(Status::resource_exhausted(format!(
-            "request-rate limit of this connection exceeded: at most {} requests per second (bursts of {}); \
+            "request-rate limit of this client exceeded: at most {} requests per second (bursts of {}); \
              slow down, or ask the operator to raise the coordinator's --max-rps / --max-burst",
             self.limit.max_rps, self.limit.max_burst
         )))
     }
 }
 
-impl tonic::service::Interceptor for PerConnectionLimit {
+impl tonic::service::Interceptor for PerClientLimit {
     fn call(&mut self, req: Request<()>) -> Result<Request<()>, Status> {
         // Every request through the server has its connection's address; one without (an in-process call)
         // has no connection to limit.
         match req.remote_addr() {
-            Some(peer) => self.admit(peer, Instant::now()).map(|()| req),
+            Some(peer) => self.admit(peer.ip(), Instant::now()).map(|()| req),
             None => Ok(req),
         }
     }
@@ -144,15 +141,15 @@ mod tests {
         max_burst: 5,
     };
 
-    fn addr(port: u16) -> SocketAddr {
-        SocketAddr::from(([127, 0, 0, 1], port))
+    fn addr(last: u8) -> IpAddr {
+        IpAddr::from([127, 0, 0, last])
     }
 
     #[test]
-    fn a_noisy_connection_is_refused_and_the_others_are_not() {
-        let limit = PerConnectionLimit::new(LIMIT);
+    fn a_noisy_client_is_refused_and_the_others_are_not() {
+        let limit = PerClientLimit::new(LIMIT);
         let t0 = Instant::now();
-        let (noisy, quiet) = (addr(4000), addr(4001));
+        let (noisy, quiet) = (addr(1), addr(2));
         for _ in 0..5 {
             limit.admit(noisy, t0).unwrap();
         }
@@ -164,7 +161,7 @@ mod tests {
             "{}",
             refused.message()
         );
-        // Another connection (another port of the same host) has its own bucket.
+        // Another client has its own bucket.
         for _ in 0..5 {
             limit.admit(quiet, t0).unwrap();
         }
@@ -178,20 +175,40 @@ mod tests {
     }
 
     #[test]
+    fn a_new_connection_of_the_same_client_gets_no_fresh_bucket() {
+        // Through the interceptor, as tonic calls it: two connections (ports) of one host share a bucket.
+        use tonic::service::Interceptor;
+        let mut limit = PerClientLimit::new(LIMIT);
+        let call = |limit: &mut PerClientLimit, port: u16| {
+            let mut req = Request::new(());
+            req.extensions_mut()
+                .insert(tonic::transport::server::TcpConnectInfo {
+                    local_addr: None,
+                    remote_addr: Some(std::net::SocketAddr::from(([127, 0, 0, 1], port))),
+                });
+            limit.call(req).is_ok()
+        };
+        let passed = (0..5).filter(|_| call(&mut limit, 4000)).count();
+        assert_eq!(passed, 5);
+        assert!(!call(&mut limit, 4001), "a fresh port got a fresh bucket");
+        assert_eq!(limit.tracked(), 1);
+    }
+
+    #[test]
     fn idle_buckets_are_dropped_and_busy_ones_kept() {
-        let limit = PerConnectionLimit::new(LIMIT);
+        let limit = PerClientLimit::new(LIMIT);
         let t0 = Instant::now();
-        for port in 0..100 {
-            limit.admit(addr(5000 + port), t0).unwrap();
+        for last in 0..100 {
+            limit.admit(addr(last), t0).unwrap();
         }
         assert_eq!(limit.tracked(), 100);
-        // Just before the sweep a busy connection drains its bucket, so it is not full when the sweep runs.
-        let busy = addr(6000);
+        // Just before the sweep a busy client drains its bucket, so it is not full when the sweep runs.
+        let busy = addr(200);
         let before = t0 + SWEEP_EVERY - Duration::from_millis(1);
         for _ in 0..5 {
             limit.admit(busy, before).unwrap();
         }
-        limit.admit(addr(7000), t0 + SWEEP_EVERY).unwrap();
+        limit.admit(addr(201), t0 + SWEEP_EVERY).unwrap();
         // The 100 idle ones refilled long ago and are gone; the busy one and the new one stay.
         assert_eq!(limit.tracked(), 2);
         assert!(limit.admit(busy, t0 + SWEEP_EVERY).is_err());

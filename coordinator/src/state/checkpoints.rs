@@ -1,6 +1,7 @@
 //! Checkpoint operations: an upload is checked against the worker's current assignment, written atomically
 //! with its checksum, and indexed; a read verifies the checksum. A checkpoint of each branch at the same step
-//! of the same run is a pair, the unit from which a job resumes.
+//! of the same run is a pair, the unit from which a job resumes; a completed pair applies the job's retention
+//! policy (`retention.rs`).
 
 use crate::error::CoordError;
 use crate::state::events::Event;
@@ -127,6 +128,7 @@ impl Coordinator {
         if let Some(pair) = CheckpointPair::candidates(branches, &records).first() {
             if pair.step == record.step && pair.generation == record.generation {
                 tracing::info!(job = %record.job_id, step = pair.step, "checkpoint pair complete");
+                self.apply_retention(&record.job_id)?;
             }
         }
         self.events.publish(Event::Checkpoint(record.clone()));

@@ -59,9 +59,10 @@ impl Coordinator {
         };
         let exchanged = self.rendezvous.exchange(key, branch, maps, timeout).await?;
         if let Some(ours) = exchanged.completed {
+            // The dashboard shows the first sample: keep only that, not the batch.
             let (sup, unsup) = match branch {
-                Branch::Sup => (ours, exchanged.peer.clone()),
-                Branch::Unsup => (exchanged.peer.clone(), ours),
+                Branch::Sup => (ours.first_sample_only(), exchanged.peer.first_sample_only()),
+                Branch::Unsup => (exchanged.peer.first_sample_only(), ours.first_sample_only()),
             };
             let step = sup.step();
             self.live.set_pair(

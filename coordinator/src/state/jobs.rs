@@ -1,13 +1,28 @@
-//! Job operations for clients: submit (validated, nothing stored when refused), read, list, cancel, history.
+//! Job operations for clients: submit (validated and admitted, within the job quota; nothing stored when
+//! refused), read, list a page, cancel, history, and delete or prune finished jobs with everything stored for
+//! them.
 
 use crate::error::CoordError;
+use crate::state::admission;
+use crate::state::registry::Registry;
 use crate::state::Coordinator;
 use crate::store::records::{
     now_ms, CheckpointPair, CheckpointRecord, EvalRecord, JobRecord, JobState, MetricRecord,
     PerBranch,
 };
 use crate::sweep::spec::{Sweep, SweepJob, SweepMember};
-use mdd_common::spec::JobSpec;
+use mdd_common::spec::{JobSpec, SpecError};
+
+/// Jobs per `ListJobs` page when the client does not say, and at most.
+pub const DEFAULT_PAGE_SIZE: usize = 100;
+pub const MAX_PAGE_SIZE: usize = 500;
+
+/// What deleting a job removed.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Removed {
+    pub checkpoints: u64,
+    pub bytes: u64,
+}
 
 /// A job with what the registry and the checkpoint index add to its record.
 #[derive(Clone, Debug)]
@@ -21,35 +36,48 @@ pub struct JobView {
 }
 
 impl Coordinator {
-    /// Parse and validate a spec and store it as a queued job; returns the job id. An invalid spec is refused
-    /// with the field at fault, and nothing is stored.
+    /// Parse, validate and admit a spec and store it as a queued job; returns the job id. An invalid spec
+    /// or one that cannot run is refused with the field at fault, and nothing is stored.
     pub fn submit(&self, spec_toml: &str) -> Result<String, CoordError> {
         let spec = JobSpec::from_toml(spec_toml)?;
         spec.validate(&self.config.data_roots)?;
-        let id = self.queue_job(&spec, None)?;
+        admission::admit(&spec, &self.config.limits)?;
         let mut reg = self.registry();
+        self.check_quota(&reg, 1)?;
+        let id = self.queue_job(&mut reg, &spec, None)?;
         self.schedule(&mut reg)?;
         Ok(id)
     }
 
-    /// Parse a sweep file, validate every job it expands to, and queue them all (row-major, so that the
-    /// first seeds of all rows are not waiting behind one row); returns the sweep's name and the job ids. A
-    /// bad row refuses the whole sweep and nothing is stored; so does a sweep name already in use.
+    /// Parse a sweep file, validate and admit every job it expands to, and queue them all (row-major, so
+    /// that the first seeds of all rows are not waiting behind one row); returns the sweep's name and the job
+    /// ids. A bad row refuses the whole sweep and nothing is stored; so does a sweep name already in use, or
+    /// more jobs than the quota leaves room for.
     pub fn submit_sweep(&self, sweep_toml: &str) -> Result<(String, Vec<String>), CoordError> {
         let sweep = Sweep::from_toml(sweep_toml, &self.config.data_roots)?;
-        {
-            let reg = self.registry();
-            if reg
-                .jobs
-                .values()
-                .any(|j| j.sweep.as_ref().is_some_and(|m| m.sweep == sweep.name))
-            {
-                return Err(CoordError::Invalid(format!(
-                    "a sweep named '{}' was already submitted; give this one another sweep.name",
-                    sweep.name
-                )));
-            }
+        for job in &sweep.jobs {
+            admission::admit(&job.spec, &self.config.limits).map_err(|e| {
+                SpecError::new(
+                    format!(
+                        "row {} seed {}: {}",
+                        job.member.row, job.member.seed, e.field
+                    ),
+                    e.message,
+                )
+            })?;
         }
+        let mut reg = self.registry();
+        if reg
+            .jobs
+            .values()
+            .any(|j| j.sweep.as_ref().is_some_and(|m| m.sweep == sweep.name))
+        {
+            return Err(CoordError::Invalid(format!(
+                "a sweep named '{}' was already submitted; give this one another sweep.name",
+                sweep.name
+            )));
+        }
+        self.check_quota(&reg, sweep.jobs.len())?;
         // Interleave seeds: every row's first seed, then every row's second, so that a partial run of the
         // sweep already has one result per row.
         let mut order: Vec<&SweepJob> = sweep.jobs.iter().collect();
@@ -60,16 +88,33 @@ impl Coordinator {
         });
         let mut ids = Vec::with_capacity(order.len());
         for job in order {
-            ids.push(self.queue_job(&job.spec, Some(job.member.clone()))?);
+            ids.push(self.queue_job(&mut reg, &job.spec, Some(job.member.clone()))?);
         }
         tracing::info!(sweep = %sweep.name, jobs = ids.len(), rows = sweep.rows.len(), seeds = sweep.seeds.len(), "sweep submitted");
-        let mut reg = self.registry();
         self.schedule(&mut reg)?;
         Ok((sweep.name, ids))
     }
 
-    /// Store a validated spec as a queued job.
-    fn queue_job(&self, spec: &JobSpec, sweep: Option<SweepMember>) -> Result<String, CoordError> {
+    /// Refuse `adding` more jobs when the coordinator would hold more than its quota.
+    fn check_quota(&self, reg: &Registry, adding: usize) -> Result<(), CoordError> {
+        let max = self.config.limits.max_jobs;
+        let held = reg.jobs.len();
+        if held.saturating_add(adding) > max {
+            return Err(CoordError::Quota(format!(
+                "the coordinator holds {held} jobs and its quota is {max} (coordinator serve --max-jobs); {adding} more do not fit: delete finished jobs (`coordinator delete JOB`, `coordinator prune --older-than 7d`) or raise --max-jobs"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Store a validated spec as a queued job (the registry held, so the quota check and the insert are one
+    /// step).
+    fn queue_job(
+        &self,
+        reg: &mut Registry,
+        spec: &JobSpec,
+        sweep: Option<SweepMember>,
+    ) -> Result<String, CoordError> {
         let id = format!("job-{:06}", self.store.next_id(crate::store::IdKind::Job)?);
         let now = now_ms();
         let mut job = JobRecord {
@@ -92,7 +137,7 @@ impl Coordinator {
         };
         self.persist_job(&mut job)?;
         tracing::info!(job = %id, name = %spec.name, kind = spec.kind.as_str(), steps = spec.schedule.steps, "job submitted");
-        self.registry().jobs.insert(id.clone(), job);
+        reg.jobs.insert(id.clone(), job);
         Ok(id)
     }
 
@@ -144,6 +189,88 @@ impl Coordinator {
     pub fn job_views(&self) -> Result<Vec<JobView>, CoordError> {
         let ids: Vec<String> = self.registry().jobs.keys().cloned().collect();
         ids.iter().map(|id| self.job_view(id)).collect()
+    }
+
+    /// One page of jobs, oldest first: at most `page_size` (0 = [`DEFAULT_PAGE_SIZE`], capped at
+    /// [`MAX_PAGE_SIZE`]) after the job `after` (empty = from the first), and the id to continue after when
+    /// more follow.
+    pub fn job_page(
+        &self,
+        after: &str,
+        page_size: usize,
+    ) -> Result<(Vec<JobView>, Option<String>), CoordError> {
+        let size = match page_size {
+            0 => DEFAULT_PAGE_SIZE,
+            n => n.min(MAX_PAGE_SIZE),
+        };
+        let (ids, more) = {
+            let reg = self.registry();
+            let mut it = reg
+                .jobs
+                .keys()
+                .filter(|id| after.is_empty() || id.as_str() > after);
+            let ids: Vec<String> = it.by_ref().take(size).cloned().collect();
+            (ids, it.next().is_some())
+        };
+        let views = ids
+            .iter()
+            .map(|id| self.job_view(id))
+            .collect::<Result<Vec<_>, _>>()?;
+        let next = if more { ids.last().cloned() } else { None };
+        Ok((views, next))
+    }
+
+    /// Delete a finished job (succeeded, failed or cancelled) and everything stored for it: its checkpoints
+    /// (each index entry before its blob, so an index entry never outlives its blob), metrics, evaluations
+    /// and record. A job that has not ended is refused. Each part is idempotent: after a crash half-way the
+    /// job is still listed and deleting it again finishes the work.
+    pub fn delete_job(&self, job_id: &str) -> Result<Removed, CoordError> {
+        let mut reg = self.registry();
+        let state = reg.job(job_id)?.state;
+        if !state.is_terminal() {
+            return Err(CoordError::Stale(format!(
+                "job {job_id} is {}: only finished jobs can be deleted (cancel it first: `coordinator cancel {job_id}`)",
+                state.as_str()
+            )));
+        }
+        let mut removed = Removed::default();
+        for c in self.store.checkpoints(job_id)? {
+            self.store.delete_checkpoint(&c.id)?;
+            self.blobs.remove(&c.file)?;
+            removed.checkpoints += 1;
+            removed.bytes += c.size_bytes;
+        }
+        self.blobs.remove_dir(job_id)?;
+        self.store.delete_job(job_id)?;
+        reg.jobs.remove(job_id);
+        drop(reg);
+        self.live.remove_job(job_id);
+        tracing::info!(job = %job_id, checkpoints = removed.checkpoints, bytes = removed.bytes, "job deleted");
+        // Watchers read the status again and find the job gone.
+        self.events.publish(crate::state::events::Event::Status {
+            job_id: job_id.to_string(),
+        });
+        Ok(removed)
+    }
+
+    /// Delete every finished job last updated more than `older_than_ms` ago; returns their ids and what was
+    /// removed.
+    pub fn prune(&self, older_than_ms: i64) -> Result<(Vec<String>, Removed), CoordError> {
+        let cutoff = now_ms().saturating_sub(older_than_ms);
+        let ids: Vec<String> = self
+            .registry()
+            .jobs
+            .values()
+            .filter(|j| j.state.is_terminal() && j.updated_ms < cutoff)
+            .map(|j| j.id.clone())
+            .collect();
+        let mut total = Removed::default();
+        for id in &ids {
+            let r = self.delete_job(id)?;
+            total.checkpoints += r.checkpoints;
+            total.bytes += r.bytes;
+        }
+        Ok((ids, total))
     }
 
     /// Metrics and evaluations recorded for a job.

@@ -2,20 +2,26 @@
 //! endpoints and the scheduler's clock. Its operations live in `jobs.rs`, `workers.rs`, `exchange.rs`,
 //! `checkpoints.rs` and `scheduler.rs`.
 
+pub mod admission;
 pub mod checkpoints;
 pub mod events;
 pub mod exchange;
 pub mod histogram;
 pub mod jobs;
 pub mod live;
+pub mod refusals;
 pub mod registry;
 pub mod rendezvous;
+pub mod reported;
+pub mod retention;
 pub mod scheduler;
 pub mod workers;
 
 use crate::error::CoordError;
+use crate::grpc::connections::OpenConnections;
 use crate::state::events::{Event, EventBus};
 use crate::state::live::LiveView;
+use crate::state::refusals::Refusals;
 use crate::state::registry::{LiveWorker, Registry};
 use crate::state::rendezvous::Rendezvous;
 use crate::store::blobs::BlobStore;
@@ -36,6 +42,8 @@ pub struct Config {
     pub data_roots: Vec<PathBuf>,
     /// A worker silent for this long is lost; its job pauses.
     pub heartbeat_timeout: Duration,
+    /// The job quota and the worker memory budget submissions are checked against.
+    pub limits: admission::Limits,
 }
 
 impl Config {
@@ -52,6 +60,10 @@ pub struct Coordinator {
     pub rendezvous: Rendezvous,
     pub events: EventBus,
     pub live: LiveView,
+    /// What the service refused (calls, connections, streams), for `/metrics` and the aggregated log.
+    pub refusals: Arc<Refusals>,
+    /// gRPC connections held now.
+    pub connections: OpenConnections,
     registry: Mutex<Registry>,
     grpc_serving: AtomicBool,
 }
@@ -61,6 +73,12 @@ impl Coordinator {
     pub fn open(config: Config) -> Result<Arc<Coordinator>, CoordError> {
         let store = SledStore::open(&config.data_dir.join("store"))?;
         let blobs = BlobStore::open(&config.data_dir.join("checkpoints"))?;
+        let referenced = store
+            .all_checkpoints()?
+            .into_iter()
+            .map(|c| c.file)
+            .collect();
+        blobs.remove_unreferenced(&referenced)?;
         Coordinator::with_store(config, Arc::new(store), blobs)
     }
 
@@ -74,8 +92,17 @@ impl Coordinator {
         let mut registry = Registry::default();
         for mut job in store.jobs()? {
             if job.state == JobState::Running {
-                job.state = JobState::Paused;
-                job.message = "the coordinator restarted; waiting for workers".into();
+                let why = "the coordinator restarted";
+                match scheduler::restarts_exhausted(&job) {
+                    Some(limit) => {
+                        job.state = JobState::Failed;
+                        job.message = format!("{why}; {limit}");
+                    }
+                    None => {
+                        job.state = JobState::Paused;
+                        job.message = format!("{why}; waiting for workers");
+                    }
+                }
                 job.updated_ms = now_ms();
                 store.put_job(&job)?;
             }
@@ -88,6 +115,8 @@ impl Coordinator {
             rendezvous: Rendezvous::new(),
             events: EventBus::new(1024),
             live: LiveView::default(),
+            refusals: Arc::new(Refusals::default()),
+            connections: OpenConnections::default(),
             registry: Mutex::new(registry),
             grpc_serving: AtomicBool::new(false),
         }))
@@ -157,6 +186,7 @@ pub mod testing {
             data_dir: dir.path().to_path_buf(),
             data_roots: vec![],
             heartbeat_timeout,
+            limits: admission::Limits::default(),
         })
         .expect("open coordinator");
         (dir, c)
@@ -187,6 +217,7 @@ mod tests {
             data_dir: dir.path().to_path_buf(),
             data_roots: vec![],
             heartbeat_timeout: Duration::from_secs(5),
+            limits: admission::Limits::default(),
         };
         let t0 = Instant::now();
         let (job, old_worker) = {

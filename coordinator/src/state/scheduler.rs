@@ -9,7 +9,7 @@ use crate::error::CoordError;
 use crate::state::registry::{ActiveRun, Assignment, Registry};
 use crate::state::Coordinator;
 use crate::store::records::{
-    now_ms, BranchProgress, CheckpointPair, JobState, PerBranch, RunRecord,
+    now_ms, BranchProgress, CheckpointPair, JobRecord, JobState, PerBranch, RunRecord,
 };
 use mdd_common::spec::{Branch, JobSpec};
 use std::time::{Duration, Instant};
@@ -266,12 +266,36 @@ impl Coordinator {
             );
             tracing::warn!(worker = %id, "{reason}");
             if let Some(a) = reg.assignment_of(&id).cloned() {
-                tracing::warn!(job = %a.job_id, "pausing the job until a replacement {branch} worker registers");
-                self.end_run(reg, &a.job_id, JobState::Paused, &reason)?;
+                let job = reg.job(&a.job_id)?;
+                match restarts_exhausted(job) {
+                    Some(limit) => {
+                        let message = format!("{reason}; {limit}");
+                        tracing::error!(job = %a.job_id, "failing the job: {message}");
+                        self.end_run(reg, &a.job_id, JobState::Failed, &message)?;
+                    }
+                    None => {
+                        tracing::warn!(job = %a.job_id, "pausing the job until a replacement {branch} worker registers");
+                        self.end_run(reg, &a.job_id, JobState::Paused, &reason)?;
+                    }
+                }
             }
         }
         Ok(())
     }
+}
+
+/// Why a job whose run was just lost must fail instead of pausing: it has been restarted
+/// `schedule.max_restarts` times already (a crash loop). None while it may be restarted again.
+pub fn restarts_exhausted(job: &JobRecord) -> Option<String> {
+    let max = JobSpec::from_toml(&job.spec_toml)
+        .map(|s| s.schedule.max_restarts)
+        .unwrap_or(0);
+    let restarts = job.generation.saturating_sub(1);
+    (restarts >= u64::from(max)).then(|| {
+        format!(
+            "the job was restarted {restarts} times already, its limit (schedule.max_restarts = {max})"
+        )
+    })
 }
 
 #[cfg(test)]

@@ -1,10 +1,11 @@
 //! Worker operations: register, heartbeat (with the coordinator's answer), the end of an assignment, and the
-//! metrics and evaluations a worker reports.
+//! metrics and evaluations a worker reports, each bounded before it is stored (`reported.rs`).
 
 use crate::error::CoordError;
 use crate::state::events::Event;
 use crate::state::live::{Preview, Thumbnail};
 use crate::state::registry::{Assignment, LiveWorker};
+use crate::state::reported::{self, cap, MAX_ERROR_BYTES, MAX_NAME_BYTES};
 use crate::state::Coordinator;
 use crate::store::records::{
     now_ms, BranchProgress, EvalRecord, EvalSplit, JobState, MetricRecord, WorkerRecord,
@@ -72,9 +73,9 @@ impl Coordinator {
             record: WorkerRecord {
                 id: id.clone(),
                 branch: info.branch,
-                device: info.device,
-                version: info.version,
-                hostname: info.hostname,
+                device: cap(&info.device, MAX_NAME_BYTES),
+                version: cap(&info.version, MAX_NAME_BYTES),
+                hostname: cap(&info.hostname, MAX_NAME_BYTES),
                 threads: info.threads,
                 registered_ms: at,
                 last_seen_ms: at,
@@ -101,6 +102,14 @@ impl Coordinator {
         now: Instant,
     ) -> Result<HeartbeatAnswer, CoordError> {
         let mut reg = self.registry();
+        if !assignment_id.is_empty() {
+            if let Some(a) = reg
+                .assignment_of(worker_id)
+                .filter(|a| a.id == assignment_id)
+            {
+                reported::check_step("heartbeat", step, reg.job(&a.job_id)?.steps_total)?;
+            }
+        }
         let w = reg.worker_mut(worker_id)?;
         w.last_seen = now;
         w.record.last_seen_ms = now_ms();
@@ -171,13 +180,18 @@ impl Coordinator {
                 return Ok(());
             }
         };
+        let steps_total = reg.job(job_id)?.steps_total;
+        reported::check_step("finish", step, steps_total)?;
         if let Some(error) = error {
-            let message = format!("the {} branch failed at step {step}: {error}", a.branch);
+            let message = format!(
+                "the {} branch failed at step {step}: {}",
+                a.branch,
+                cap(error, MAX_ERROR_BYTES)
+            );
             tracing::error!(job = %job_id, "{message}");
             self.end_run(&mut reg, job_id, JobState::Failed, &message)?;
             return self.schedule(&mut reg);
         }
-        let steps_total = reg.job(job_id)?.steps_total;
         if step != steps_total {
             return Err(CoordError::Invalid(format!(
                 "assignment {assignment_id} reports finishing at step {step}, the job has {steps_total} steps"
@@ -215,6 +229,34 @@ impl Coordinator {
         thumbnail_png: Option<bytes::Bytes>,
         preview: Option<pb::Prediction>,
     ) -> Result<(), CoordError> {
+        // Checked before the registry is held for the write: a thumbnail is decoded here.
+        let (steps_total, (_, height, width)) = {
+            let reg = self.registry();
+            reg.current(job_id, assignment_id)?;
+            (
+                reg.job(job_id)?.steps_total,
+                reg.runs[job_id].exchange_shape,
+            )
+        };
+        reported::check_step("point", m.step, steps_total.saturating_sub(1))?;
+        reported::check_scalars("point.losses", &m.losses)?;
+        let preview = preview
+            .map(|maps| {
+                reported::check_preview_shape(
+                    m.step,
+                    (maps.batch, maps.height, maps.width),
+                    (height, width),
+                )?;
+                CheckedPrediction::check(maps).map_err(|detail| {
+                    CoordError::Invalid(format!("the preview of step {}: {detail}", m.step))
+                })
+            })
+            .transpose()?;
+        if let Some(png) = &thumbnail_png {
+            reported::check_thumbnail(png, width, height).map_err(|e| {
+                CoordError::Invalid(format!("the thumbnail of step {}: {e}", m.step))
+            })?;
+        }
         let mut reg = self.registry();
         let a = reg.current(job_id, assignment_id)?.clone();
         let record = MetricRecord {
@@ -242,9 +284,6 @@ impl Coordinator {
             );
         }
         if let Some(maps) = preview {
-            let maps = CheckedPrediction::check(maps).map_err(|detail| {
-                CoordError::Invalid(format!("the preview of step {}: {detail}", m.step))
-            })?;
             self.live.set_preview(
                 job_id,
                 a.branch,
@@ -259,7 +298,7 @@ impl Coordinator {
             .progress
             .slot(a.branch)
             .get_or_insert_with(BranchProgress::default);
-        p.step = p.step.max(m.step + 1);
+        p.step = p.step.max(m.step.saturating_add(1));
         self.persist_job(job)?;
         self.events.publish(Event::Metrics(record));
         Ok(())
@@ -273,6 +312,8 @@ impl Coordinator {
     ) -> Result<(), CoordError> {
         let mut reg = self.registry();
         let a = reg.current(job_id, assignment_id)?.clone();
+        reported::check_step("point", e.step, reg.job(job_id)?.steps_total)?;
+        reported::check_scalars("point.metrics", &e.metrics)?;
         let record = EvalRecord {
             job_id: job_id.to_string(),
             branch: a.branch,

@@ -156,6 +156,58 @@ impl BlobStore {
         self.read(name, expected_sha256).map(|_| ())
     }
 
+    /// Remove the (emptied) directory of a job's blobs; a missing or non-empty one is left alone.
+    pub fn remove_dir(&self, name: &str) -> Result<(), BlobError> {
+        let path = self.path_of(name)?;
+        match fs::remove_dir(&path) {
+            Ok(()) => Ok(()),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::NotFound | std::io::ErrorKind::DirectoryNotEmpty
+                ) =>
+            {
+                Ok(())
+            }
+            Err(e) => Err(io(&path, "remove directory")(e)),
+        }
+    }
+
+    /// Remove every blob file no name in `referenced` is (a crash between removing a checkpoint's index
+    /// entry and its blob, or between a blob's commit and its indexing, leaves one); returns how many.
+    pub fn remove_unreferenced(
+        &self,
+        referenced: &std::collections::HashSet<String>,
+    ) -> Result<usize, BlobError> {
+        fn walk(dir: &Path, rel: &str, out: &mut Vec<String>) -> Result<(), BlobError> {
+            for entry in fs::read_dir(dir).map_err(io(dir, "list"))? {
+                let entry = entry.map_err(io(dir, "list"))?;
+                let path = entry.path();
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let rel = if rel.is_empty() {
+                    name
+                } else {
+                    format!("{rel}/{name}")
+                };
+                if entry.file_type().map_err(io(&path, "stat"))?.is_dir() {
+                    walk(&path, &rel, out)?;
+                } else {
+                    out.push(rel);
+                }
+            }
+            Ok(())
+        }
+        let mut files = Vec::new();
+        walk(&self.dir, "", &mut files)?;
+        let mut n = 0;
+        for f in files.iter().filter(|f| !referenced.contains(*f)) {
+            tracing::warn!(blob = %f, "removing a checkpoint blob no index entry names");
+            self.remove(f)?;
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Remove blob `name` (a replaced checkpoint); a missing file is not an error.
     pub fn remove(&self, name: &str) -> Result<(), BlobError> {
         let path = self.path_of(name)?;
@@ -344,6 +396,26 @@ mod tests {
         BlobStore::open(dir.path()).unwrap();
         assert!(!dir.path().join("job-1/.tmp-1-0-sup.safetensors").exists());
         assert!(dir.path().join("job-1/sup.safetensors").exists());
+    }
+
+    #[test]
+    fn blobs_no_index_names_are_swept_and_empty_directories_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = BlobStore::open(dir.path()).unwrap();
+        store.write("job-1/sup-1.safetensors", b"a").unwrap();
+        store.write("job-1/unsup-1.safetensors", b"b").unwrap();
+        store.write("job-2/sup-1.safetensors", b"c").unwrap();
+        let referenced = ["job-1/sup-1.safetensors".to_string()].into();
+        assert_eq!(store.remove_unreferenced(&referenced).unwrap(), 2);
+        assert!(dir.path().join("job-1/sup-1.safetensors").exists());
+        assert!(!dir.path().join("job-1/unsup-1.safetensors").exists());
+        assert!(!dir.path().join("job-2/sup-1.safetensors").exists());
+        store.remove_dir("job-2").unwrap();
+        assert!(!dir.path().join("job-2").exists());
+        // A directory that still holds blobs stays.
+        store.remove_dir("job-1").unwrap();
+        assert!(dir.path().join("job-1/sup-1.safetensors").exists());
+        store.remove_dir("job-404").unwrap();
     }
 
     #[test]

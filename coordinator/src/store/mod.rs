@@ -74,4 +74,11 @@ pub trait Store: Send + Sync + 'static {
     ) -> Result<Option<CheckpointRecord>, StoreError>;
     fn checkpoint(&self, id: &str) -> Result<Option<CheckpointRecord>, StoreError>;
     fn checkpoints(&self, job_id: &str) -> Result<Vec<CheckpointRecord>, StoreError>;
+    /// Remove a checkpoint's index entry, durably, before its blob goes (a missing entry is not an error).
+    fn delete_checkpoint(&self, id: &str) -> Result<(), StoreError>;
+    /// Every checkpoint record of every job, for the sweep of blobs no record names.
+    fn all_checkpoints(&self) -> Result<Vec<CheckpointRecord>, StoreError>;
+
+    /// Remove a job's metrics, evaluations and checkpoint records, then its record, durably; idempotent.
+    fn delete_job(&self, id: &str) -> Result<(), StoreError>;
 }

@@ -245,6 +245,31 @@ impl Store for SledStore {
     fn checkpoints(&self, job_id: &str) -> Result<Vec<CheckpointRecord>, StoreError> {
         Self::scan(&self.checkpoints, &format!("{job_id}/"))
     }
+
+    fn delete_checkpoint(&self, id: &str) -> Result<(), StoreError> {
+        self.checkpoints
+            .remove(id)
+            .map_err(backend("delete checkpoint"))?;
+        Store::flush(self)
+    }
+
+    fn all_checkpoints(&self) -> Result<Vec<CheckpointRecord>, StoreError> {
+        Self::scan(&self.checkpoints, "")
+    }
+
+    fn delete_job(&self, id: &str) -> Result<(), StoreError> {
+        let prefix = format!("{id}/");
+        for tree in [&self.checkpoints, &self.metrics, &self.evals] {
+            for key in tree.scan_prefix(&prefix).keys() {
+                let key = key.map_err(backend("scan for delete"))?;
+                tree.remove(key).map_err(backend("delete"))?;
+            }
+        }
+        // The record goes last: a crash before it leaves a job that can be deleted again.
+        Store::flush(self)?;
+        self.jobs.remove(id).map_err(backend("delete job"))?;
+        Store::flush(self)
+    }
 }
 
 #[cfg(test)]
@@ -375,6 +400,40 @@ mod tests {
         assert_eq!(old.generation, 1);
         assert_eq!(s.checkpoint(&c.id).unwrap().unwrap().generation, 2);
         assert_eq!(s.checkpoints("job-1").unwrap().len(), 1);
+    }
+
+    #[test]
+    fn deleting_a_job_removes_its_records_and_no_other_jobs() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = SledStore::open(dir.path()).unwrap();
+        for id in ["job-1", "job-10"] {
+            s.put_job(&job(id)).unwrap();
+            s.put_metric(&metric(id, Branch::Sup, 3, 1.0)).unwrap();
+            s.put_checkpoint(&CheckpointRecord {
+                id: CheckpointRecord::make_id(id, Branch::Sup, 3),
+                job_id: id.into(),
+                branch: Branch::Sup,
+                step: 3,
+                generation: 1,
+                size_bytes: 1,
+                sha256: "aa".into(),
+                file: format!("{id}/sup"),
+                at_ms: 0,
+            })
+            .unwrap();
+        }
+        s.delete_job("job-1").unwrap();
+        s.delete_job("job-1").unwrap();
+        assert!(s.job("job-1").unwrap().is_none());
+        assert!(s.metrics("job-1").unwrap().is_empty());
+        assert!(s.checkpoints("job-1").unwrap().is_empty());
+        // job-10 shares the prefix `job-1` but not `job-1/`.
+        assert!(s.job("job-10").unwrap().is_some());
+        assert_eq!(s.metrics("job-10").unwrap().len(), 1);
+        assert_eq!(s.all_checkpoints().unwrap().len(), 1);
+        let id = CheckpointRecord::make_id("job-10", Branch::Sup, 3);
+        s.delete_checkpoint(&id).unwrap();
+        assert!(s.checkpoint(&id).unwrap().is_none());
     }
 
     #[test]
