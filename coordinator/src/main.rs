@@ -1,6 +1,7 @@
 //! `coordinator`: the training service's coordinator (`serve`) and its client commands.
 
 use anyhow::{bail, Context};
+use clap::builder::TypedValueParser as _;
 use clap::{Args, Parser, Subcommand};
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_common::spec::Branch;
