@@ -388,3 +388,28 @@ fn a_job_whose_workers_keep_dying_fails_after_its_restart_limit() {
         }
     }
 }
+
+#[test]
+fn a_job_keeps_only_its_newest_checkpoint_pairs_and_delete_removes_the_rest() {
+    let mut cluster = Cluster::start("30s").unwrap();
+    cluster.add_worker("sup").unwrap();
+    cluster.add_worker("unsup").unwrap();
+    // A checkpoint pair at every one of 5 steps; 2 pairs kept, no best-metric pair.
+    let spec = format!(
+        "{}keep_checkpoints = 2\nkeep_best = \"\"\n",
+        mdd_e2e::tiny_spec("kept", 5, 1)
+    );
+    let id = cluster.submit(&spec).unwrap();
+    let s = cluster
+        .wait_state(&id, &[pb::JobState::Succeeded], Duration::from_secs(240))
+        .unwrap();
+    let mut steps: Vec<u64> = s.checkpoints.iter().map(|c| c.step).collect();
+    steps.sort_unstable();
+    assert_eq!(steps, vec![4, 4, 5, 5], "{:?}", s.checkpoints);
+    let dir = cluster.dir.path().join("data/checkpoints").join(&id);
+    let files = std::fs::read_dir(&dir).unwrap().count();
+    assert_eq!(files, 4, "{}", dir.display());
+    let out = cluster.cli(&["delete", &id]).unwrap();
+    assert!(out.status.success(), "{out:?}");
+    assert!(!dir.exists(), "{} is still there", dir.display());
+}
