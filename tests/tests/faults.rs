@@ -1,8 +1,8 @@
 //! Faults injected on loopback: the coordinator killed and restarted on its data dir, a worker that hangs
 //! (frozen with SIGSTOP: its connection stays, its heartbeats stop), a corrupted checkpoint blob, a worker
 //! that dies in the middle of a checkpoint upload, the coordinator dying in the middle of writing a blob
-//! (the `MDD_FAULT_ABORT_IN_BLOB_WRITE` hook), and a client flooding the server past its per-connection rate
-//! limit. Each time the job finishes and nothing stored is lost.
+//! (the `MDD_FAULT_ABORT_IN_BLOB_WRITE` hook), and a client flooding the server past its per-client (IP
+//! address) rate limit. Each time the job finishes and nothing stored is lost.
 
 use mdd_api::pb;
 use mdd_e2e::{tiny_spec, wait_for, Cluster, Setup};
@@ -418,7 +418,7 @@ fn a_coordinator_dying_mid_blob_write_never_uses_the_half_written_file() {
 }
 
 #[test]
-fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
+fn a_client_over_the_rate_limit_is_refused_on_every_connection_it_opens() {
     const RPS: &str = "2";
     const BURST: &str = "10";
     let cluster = Cluster::start_with(
@@ -435,7 +435,6 @@ fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
     )
     .unwrap();
     let mut noisy = cluster.jobs().unwrap();
-    let mut quiet = cluster.jobs().unwrap();
     let mut passed = 0;
     let refused = cluster.rt.block_on(async {
         for _ in 0..200 {
@@ -460,26 +459,16 @@ fn a_connection_over_the_rate_limit_is_refused_and_the_others_are_not() {
     );
     // The burst (and what refilled meanwhile) passed first.
     assert!(passed >= 10, "{passed}");
-    // Another connection is not throttled by the noisy one, which still is.
-    for _ in 0..5 {
-        cluster
-            .rt
-            .block_on(quiet.list_jobs(pb::ListJobsRequest::default()))
-            .unwrap();
-    }
-    // (At 2/s at most one token can have come back meanwhile, so two more calls cannot both pass.)
-    let still: Vec<_> = (0..2)
-        .map(|_| {
-            cluster
-                .rt
-                .block_on(noisy.list_jobs(pb::ListJobsRequest::default()))
-        })
-        .collect();
+    // A new connection of the same client (another port, the same IP) gets no fresh bucket: buckets are
+    // keyed by the client's IP address. (Clients of other addresses have their own: a unit test of the
+    // rate limit shows it, loopback clients here all share 127.0.0.1.)
+    let mut again = cluster.jobs().unwrap();
+    let fresh = cluster
+        .rt
+        .block_on(again.list_jobs(pb::ListJobsRequest::default()));
     assert!(
-        still
-            .iter()
-            .any(|r| matches!(r, Err(s) if s.code() == tonic::Code::ResourceExhausted)),
-        "{still:?}"
+        matches!(&fresh, Err(s) if s.code() == tonic::Code::ResourceExhausted),
+        "{fresh:?}"
     );
     // After a pause the noisy connection's bucket has refilled.
     std::thread::sleep(Duration::from_millis(1200));
