@@ -18,11 +18,13 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use super::bounded_read::{read_bounded, MAX_IMAGE_BYTES};
 use super::calib::scale_intrinsics;
 use super::config::{DataConfig, GtSource, SparseSource};
 use super::error::DataError;
+use super::excerpt::excerpt;
 use super::image::{DepthMap, Image, Rgb8};
-use super::image_io::read_rgb;
+use super::image_io::{read_rgb, MAX_REASON_CHARS};
 use super::resize::resize_image;
 use super::sample::{Dataset, FrameId, Sample, Side};
 use super::skip_report::SkipReport;
@@ -159,15 +161,16 @@ pub fn read_disparity_depth(
     cam: &CityscapesCamera,
     rows: usize,
 ) -> Result<DepthMap, DataError> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| DataError::io(path, "a Cityscapes image (disparity)", e))?;
-    let img =
-        image::load_from_memory_with_format(&bytes, image::ImageFormat::Png).map_err(|source| {
-            DataError::Decode {
-                path: path.to_path_buf(),
-                source,
-            }
-        })?;
+    let bytes = read_bounded(path, MAX_IMAGE_BYTES, "a Cityscapes image (disparity)")?;
+    let refused = |reason: String| DataError::Decode {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if !bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        return Err(refused("it is not a PNG file".to_string()));
+    }
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .map_err(|e| refused(excerpt(&e.to_string(), MAX_REASON_CHARS)))?;
     let image::DynamicImage::ImageLuma16(img) = img else {
         return Err(DataError::Corrupt {
             path: path.to_path_buf(),

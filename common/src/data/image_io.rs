@@ -20,7 +20,7 @@ fn read_bytes(path: &Path, needed_by: &str) -> Result<Vec<u8>, DataError> {
 }
 
 /// Longest decoder message quoted.
-const MAX_REASON_CHARS: usize = 160;
+pub(crate) const MAX_REASON_CHARS: usize = 160;
 
 /// Whether `bytes` start as a PNG or a JPEG file does.
 fn looks_like_an_image(bytes: &[u8]) -> bool {

@@ -19,7 +19,7 @@ pub use dataset::{DataSource, DatasetSpec, SparseKind};
 pub use loss::{DistillVariant, LossSpec, UnsupMode};
 pub use model::{EncoderSpec, ModelSpec};
 pub use paths::{data_roots, DataRootError};
-pub use schedule::ScheduleSpec;
+pub use schedule::{keep_best_metrics, ScheduleSpec, MAX_LR_DECAY_STEPS};
 
 /// Largest spec text accepted, in bytes.
 pub const MAX_SPEC_BYTES: usize = 64 * 1024;
