@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(
     name = "worker",
+    version,
     about = "Mutual-distillation depth worker and tools",
     args_conflicts_with_subcommands = true,
     subcommand_negates_reqs = true
