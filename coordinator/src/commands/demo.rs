@@ -248,6 +248,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     let mut vals: BTreeMap<(&'static str, u64), BTreeMap<String, f64>> = BTreeMap::new();
     let mut final_state = pb::JobState::Unspecified as i32;
     let mut message = String::new();
+    let mut branches: Vec<i32> = Vec::new();
     let mut alive = tokio::time::interval(Duration::from_secs(1));
     loop {
         let ev = tokio::select! {
@@ -270,6 +271,7 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
                 bar.set_length(s.steps_total);
                 final_state = s.state;
                 message = s.message.clone();
+                branches = s.branches.iter().map(|b| b.branch).collect();
                 if client::is_terminal(s.state) {
                     break;
                 }
@@ -307,9 +309,10 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
     );
     print_validation(&vals);
     println!(
-        "checkpoints: `{}coordinator export {job_id} --branch unsup -o model.safetensors --coordinator {url}` \
+        "checkpoints: `{}coordinator export {job_id} --branch {} -o model.safetensors --coordinator {url}` \
          (while serving: --keep-serving), data in {}",
         local.client_env(),
+        export_branch(&branches),
         args.data_dir.display()
     );
     if args.keep_serving {
@@ -325,6 +328,16 @@ pub async fn run(args: DemoArgs) -> anyhow::Result<()> {
         bail!("job {job_id} ended {}", state_name(final_state));
     }
     Ok(())
+}
+
+/// The branch to export of a job training `branches`: its final model, unsup when it trains one, else sup.
+fn export_branch(branches: &[i32]) -> &'static str {
+    let names: Vec<&str> = branches.iter().map(|b| branch_name(*b)).collect();
+    if names.contains(&"unsup") || !names.contains(&"sup") {
+        "unsup"
+    } else {
+        "sup"
+    }
 }
 
 /// The first and the last validation of each branch, side by side.
@@ -350,5 +363,19 @@ fn print_validation(vals: &BTreeMap<(&'static str, u64), BTreeMap<String, f64>>)
             }
             println!();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::export_branch;
+    use mdd_api::pb::Branch;
+
+    #[test]
+    fn the_printed_export_names_a_branch_the_job_has() {
+        let (sup, unsup) = (Branch::Sup as i32, Branch::Unsup as i32);
+        assert_eq!(export_branch(&[sup, unsup]), "unsup");
+        assert_eq!(export_branch(&[unsup]), "unsup");
+        assert_eq!(export_branch(&[sup]), "sup");
     }
 }
