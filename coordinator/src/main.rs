@@ -108,35 +108,40 @@ enum Command {
     BenchExchange(bench_exchange::BenchArgs),
 }
 
+/// `coordinator serve`'s flags; each can come from its environment variable instead (12-factor style), the
+/// flag winning when both are given.
 #[derive(Args, Debug)]
 struct ServeArgs {
-    #[arg(long, default_value = "127.0.0.1:50051")]
+    /// Address the gRPC services (jobs, workers) listen on.
+    #[arg(long, env = "MDD_GRPC_ADDR", default_value = "127.0.0.1:50051")]
     grpc_addr: SocketAddr,
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// Address the HTTP side listens on: /healthz, /readyz, the dashboard and /metrics.
+    #[arg(long, env = "MDD_HTTP_ADDR", default_value = "127.0.0.1:8080")]
     http_addr: SocketAddr,
     /// Directory of the store and the checkpoint blobs.
-    #[arg(long, default_value = "coordinator-data")]
+    #[arg(long, env = "MDD_DATA_DIR", default_value = "coordinator-data")]
     data_dir: PathBuf,
-    /// Dataset paths in job specs must lie under one of these (repeatable; none = any existing path).
-    #[arg(long = "data-root")]
+    /// Dataset paths in job specs must lie under one of these (repeatable; none = any existing path). In the
+    /// environment: paths separated by ':'.
+    #[arg(long = "data-root", env = "MDD_DATA_ROOTS", value_delimiter = ':')]
     data_roots: Vec<PathBuf>,
     /// Serve without the bearer token (MDD_TOKEN / MDD_TOKEN_FILE): only on a machine you alone use.
-    #[arg(long)]
+    #[arg(long, env = "MDD_NO_AUTH")]
     no_auth: bool,
     /// A worker silent this long is lost and its job pauses (e.g. 15s, 500ms, 2m).
-    #[arg(long, default_value = "15s", value_parser = parse_duration)]
+    #[arg(long, env = "MDD_HEARTBEAT_TIMEOUT", default_value = "15s", value_parser = parse_duration)]
     heartbeat_timeout: Duration,
     /// Serve gRPC over TLS with this certificate chain (PEM; needs --tls-key). Clients then use https://.
-    #[arg(long, requires = "tls_key")]
+    #[arg(long, env = "MDD_TLS_CERT", requires = "tls_key")]
     tls_cert: Option<PathBuf>,
     /// The private key (PEM) of --tls-cert.
-    #[arg(long, requires = "tls_cert")]
+    #[arg(long, env = "MDD_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
     /// Requests per second each gRPC connection may make (sustained); more get ResourceExhausted.
-    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, env = "MDD_MAX_RPS", default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
     max_rps: u32,
     /// Requests each gRPC connection may make at once above --max-rps.
-    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, env = "MDD_MAX_BURST", default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
     max_burst: u32,
 }
 
@@ -193,7 +198,7 @@ fn main() -> anyhow::Result<()> {
                     (Some(_), true) => bail!("--no-auth given but a token is set ({TOKEN_ENV} or {TOKEN_FILE_ENV}); drop one"),
                     (None, false) => bail!(
                         "no service token: set {TOKEN_ENV} (e.g. `export {TOKEN_ENV}=$(openssl rand -hex 32)`) or {TOKEN_FILE_ENV}, \
-                         and give the same one to workers and clients; or pass --no-auth on a machine you alone use"
+                         and give the same one to workers and clients; or pass --no-auth (MDD_NO_AUTH=true) on a machine you alone use"
                     ),
                     (t, _) => t,
                 };
@@ -244,6 +249,41 @@ fn main() -> anyhow::Result<()> {
 mod tests {
     use super::parse_duration;
     use std::time::Duration;
+
+    /// Every `serve` flag has help text and an environment variable (12-factor), shown by `--help`.
+    #[test]
+    fn every_serve_flag_has_help_and_an_environment_variable() {
+        use clap::CommandFactory;
+        let mut cli = super::Cli::command();
+        let serve = cli
+            .find_subcommand_mut("serve")
+            .expect("a serve subcommand");
+        let mut names = Vec::new();
+        for arg in serve.get_arguments() {
+            let id = arg.get_id().as_str();
+            if arg.is_global_set() || id == "help" {
+                continue;
+            }
+            assert!(arg.get_help().is_some(), "--{id} has no help text");
+            let env = arg
+                .get_env()
+                .unwrap_or_else(|| panic!("--{id} has no environment variable"));
+            let env = env.to_string_lossy().to_string();
+            assert!(env.starts_with("MDD_"), "--{id}: {env}");
+            names.push(env);
+        }
+        assert!(names.len() >= 10, "{names:?}");
+        for want in ["MDD_GRPC_ADDR", "MDD_HTTP_ADDR", "MDD_DATA_DIR"] {
+            assert!(names.iter().any(|n| n == want), "{want} missing: {names:?}");
+        }
+        let help = serve.render_long_help().to_string();
+        for n in &names {
+            assert!(
+                help.contains(&format!("[env: {n}")),
+                "--help does not name {n}:\n{help}"
+            );
+        }
+    }
 
     #[test]
     fn durations_parse_with_units() {
