@@ -1,59 +1,63 @@
-// A small line chart on <canvas>: one line per series, nice axis ticks, the latest values in the title and the
-// values under the pointer. Sized by CSS; redrawn on resize and when its series change.
+// The job page's line charts, drawn by the vendored uPlot (assets/vendor/): one line per series, a y axis per
+// branch where their quantities differ, the page's log-scale and smoothing settings, drag to zoom and
+// double-click to reset; the latest values (or those under the pointer) above each chart.
 'use strict';
 
-/** Round tick values covering [lo, hi], about `count` of them and at least 3 where the spacing allows, at least
- * `minStep` apart: {ticks, step}. Spacings follow 1, 2, 5 × 10^k. */
-function niceTicks(lo, hi, count, minStep = 0) {
-  const span = hi - lo;
-  if (!(span > 0)) return { ticks: [lo], step: 1 };
-  const raw = span / Math.max(1, count);
-  let mag = Math.pow(10, Math.floor(Math.log10(raw)));
-  const norm = raw / mag;
-  // The smallest of 1, 2, 5, 10 × mag that is at least the raw spacing; k indexes [1, 2, 5].
-  let k = norm <= 1 ? 0 : norm <= 2 ? 1 : norm <= 5 ? 2 : 0;
-  if (norm > 5) mag *= 10;
-  const ticksAt = (step) => {
-    const ticks = [];
-    for (let v = Math.ceil(lo / step) * step; v <= hi + step * 1e-9; v += step) {
-      ticks.push(Math.abs(v) < step * 1e-9 ? 0 : v);
-    }
-    return ticks;
-  };
-  let step = Math.max(minStep, [1, 2, 5][k] * mag);
-  let ticks = ticksAt(step);
-  while (ticks.length < 3 && step > minStep) {
-    if (k === 0) { k = 2; mag /= 10; } else { k -= 1; }
-    const smaller = [1, 2, 5][k] * mag;
-    if (smaller < minStep) break;
-    step = smaller;
-    ticks = ticksAt(step);
+/** TensorBoard's smoothing: an exponential moving average debiased for its zero start, over the finite values
+ * in order (`weight` 0 = the values themselves, towards 1 = smoother); non-finite values stay as they are. */
+function emaSmooth(values, weight) {
+  const out = new Array(values.length);
+  let last = 0;
+  let n = 0;
+  for (let i = 0; i < values.length; i++) {
+    const v = values[i];
+    if (v === null || v === undefined || !Number.isFinite(v)) { out[i] = v; continue; }
+    last = last * weight + (1 - weight) * v;
+    n += 1;
+    out[i] = weight > 0 ? last / (1 - Math.pow(weight, n)) : v;
   }
-  return { ticks, step };
+  return out;
 }
 
-/** A tick label with as many decimals as the tick spacing needs. */
-function tickLabel(v, step) {
+/** The settings every chart of the page follows, kept in the browser between visits. */
+const ChartSettings = {
+  log: false,
+  smoothing: 0.6,
+  listeners: [],
+  load() {
+    try {
+      const s = JSON.parse(localStorage.getItem('mdd.charts') || '{}');
+      if (typeof s.log === 'boolean') this.log = s.log;
+      if (typeof s.smoothing === 'number' && s.smoothing >= 0 && s.smoothing < 1) this.smoothing = s.smoothing;
+    } catch (_) { /* no storage, or not ours: the defaults */ }
+  },
+  set(changes) {
+    Object.assign(this, changes);
+    try { localStorage.setItem('mdd.charts', JSON.stringify({ log: this.log, smoothing: this.smoothing })); } catch (_) { /* private mode */ }
+    for (const f of this.listeners) f();
+  },
+};
+ChartSettings.load();
+
+/** Every chart by key, for the settings and the browser test. */
+const mddCharts = new Map();
+window.mddCharts = mddCharts;
+
+/** A tick label: 3 significant digits, an exponent for very small or large values. */
+function chartTick(v) {
+  if (v === null || v === undefined) return '';
   const a = Math.abs(v);
-  if (step < 1e-3 || a >= 1e5) return a === 0 ? '0' : v.toExponential(2);
-  const decimals = Math.max(0, Math.min(6, -Math.floor(Math.log10(step) + 1e-9)));
-  return v.toFixed(decimals);
+  if (a === 0) return '0';
+  if (a < 1e-3 || a >= 1e5) return v.toExponential(1);
+  return String(Number(v.toPrecision(3)));
 }
 
-/** [min, max] of coordinate `i` of the points (a loop: spreading long series overflows the stack). */
-function extent(points, i) {
-  let lo = Infinity, hi = -Infinity;
-  for (const p of points) { if (p[i] < lo) lo = p[i]; if (p[i] > hi) hi = p[i]; }
-  return [lo, hi];
-}
+/** Tick spacings for step axes: whole steps only. */
+const STEP_INCRS = [];
+for (let e = 0; e < 10; e++) for (const m of [1, 2, 5]) STEP_INCRS.push(m * Math.pow(10, e));
 
-/** The y range of some points, padded, never empty. */
-function yRange(points) {
-  let [y0, y1] = extent(points, 1);
-  if (y0 === y1) { const d = Math.abs(y0) * 0.1 || 1; y0 -= d; y1 += d; }
-  const pad = (y1 - y0) * 0.06;
-  return [y0 - pad, y1 + pad];
-}
+const FONT = '11px system-ui, "DejaVu Sans", sans-serif';
+const GRID = { stroke: '#eef0f3', width: 1 };
 
 class LineChart {
   /**
@@ -64,22 +68,21 @@ class LineChart {
    */
   constructor(parent, opts) {
     this.opts = opts;
+    this.key = opts.key || opts.title;
     this.format = opts.format || ((v) => MDD.num(v, 4));
     this.series = [];
-    this.hover = null;
+    this.plot = null;
+    this.shape = '';
     this.lastEl = MDD.el('span', { class: 'last' });
-    this.canvas = MDD.el('canvas', { 'data-chart': opts.key || opts.title, role: 'img', 'aria-label': opts.title });
+    this.box = MDD.el('div', { class: 'plot', 'data-chart-box': this.key });
     this.root = MDD.el('div', { class: 'chart' },
-      MDD.el('div', { class: 'title', title: opts.title }, opts.title), this.lastEl, this.canvas);
+      MDD.el('div', { class: 'title', title: opts.title }, opts.title), this.lastEl, this.box);
     parent.append(this.root);
     this.pending = false;
-    if (window.ResizeObserver) new ResizeObserver(() => this.redraw()).observe(this.canvas);
-    this.canvas.addEventListener('mousemove', (e) => {
-      const r = this.canvas.getBoundingClientRect();
-      this.hover = e.clientX - r.left;
-      this.redraw();
-    });
-    this.canvas.addEventListener('mouseleave', () => { this.hover = null; this.redraw(); });
+    mddCharts.set(this.key, this);
+    if (window.ResizeObserver) {
+      new ResizeObserver(() => this.resize()).observe(this.box);
+    }
   }
 
   /** @param {{name: string, color: string, points: number[][]}[]} series points are [x, y], x ascending */
@@ -95,102 +98,164 @@ class LineChart {
     setTimeout(() => { this.pending = false; this.draw(); }, 30);
   }
 
-  draw() {
-    const c = this.canvas, dpr = window.devicePixelRatio || 1;
-    const w = c.clientWidth, h = c.clientHeight;
-    if (w === 0 || h === 0) return;
-    c.width = Math.round(w * dpr);
-    c.height = Math.round(h * dpr);
-    const g = c.getContext('2d');
-    g.setTransform(dpr, 0, 0, dpr, 0, 0);
-    g.fillStyle = '#ffffff';
-    g.fillRect(0, 0, w, h);
-    g.font = '11px system-ui, "DejaVu Sans", sans-serif';
+  resize() {
+    if (!this.plot) { this.redraw(); return; }
+    const w = this.box.clientWidth, h = this.box.clientHeight;
+    if (w > 0 && h > 0 && (w !== this.plot.width || h !== this.plot.height)) this.plot.setSize({ width: w, height: h });
+  }
 
-    const finite = (p) => Number.isFinite(p[0]) && Number.isFinite(p[1]);
-    const all = this.series.flatMap((s) => s.points.filter(finite));
-    this.lastEl.textContent = this.series
-      .filter((s) => s.points.length > 0)
-      .map((s) => `${s.name} ${this.format(s.points[s.points.length - 1][1])}`)
-      .join(' · ');
-    if (all.length === 0) {
-      g.fillStyle = '#94a3b8';
-      g.textAlign = 'center';
-      g.fillText('waiting for data', w / 2, h / 2);
+  /** The series on one x array (the union of their steps), non-finite values as gaps. */
+  aligned() {
+    const visible = this.series
+      .map((s) => ({ ...s, points: s.points.filter((p) => Number.isFinite(p[0]) && Number.isFinite(p[1])) }))
+      .filter((s) => s.points.length > 0);
+    const xs = [...new Set(visible.flatMap((s) => s.points.map((p) => p[0])))].sort((a, b) => a - b);
+    const at = new Map(xs.map((x, i) => [x, i]));
+    const ys = visible.map((s) => {
+      const y = new Array(xs.length).fill(null);
+      for (const [x, v] of s.points) y[at.get(x)] = v;
+      return y;
+    });
+    return { visible, xs, ys };
+  }
+
+  draw() {
+    const w = this.box.clientWidth, h = this.box.clientHeight;
+    const { visible, xs, ys } = this.aligned();
+    this.showLast(visible, null);
+    if (visible.length === 0) {
+      this.destroy();
+      MDD.fill(this.box, MDD.el('div', { class: 'waiting' }, 'waiting for data'));
       return;
     }
-    let [x0, x1] = extent(all, 0);
-    if (x0 === x1) x1 = x0 + 1;
-    const visible = this.series.map((s) => ({ ...s, points: s.points.filter(finite) })).filter((s) => s.points.length > 0);
-    // One y scale per group: both series share one unless the chart has an axis per series.
-    const groups = this.opts.dualAxis && visible.length === 2 ? visible.map((s) => [s]) : [visible];
-    const scales = groups.map((grp) => {
-      const [y0, y1] = yRange(grp.flatMap((s) => s.points));
-      const t = niceTicks(y0, y1, h < 160 ? 3 : 4);
-      return { y0, y1, ticks: t.ticks, labels: t.ticks.map((v) => tickLabel(v, t.step)), color: groups.length > 1 ? grp[0].color : '#6b7280' };
+    if (w === 0 || h === 0) return;
+    const smoothing = ChartSettings.smoothing;
+    const groups = this.opts.dualAxis && visible.length === 2 ? [[0], [1]] : [visible.map((_, i) => i)];
+    // A log axis where every value is positive; where some are not (a likelihood can be negative), the
+    // symmetric log (asinh) keeps them.
+    const distr = groups.map((g) => {
+      if (!ChartSettings.log) return 1;
+      return g.every((i) => ys[i].every((v) => v === null || v > 0)) ? 3 : 4;
     });
-    const width = (sc) => Math.max(...sc.labels.map((l) => g.measureText(l).width));
-    const m = { l: width(scales[0]) + 10, r: scales.length > 1 ? width(scales[1]) + 10 : 8, t: 6, b: 18 };
-    const X = (x) => m.l + ((x - x0) / (x1 - x0)) * (w - m.l - m.r);
-    const Y = (sc, y) => h - m.b - ((y - sc.y0) / (sc.y1 - sc.y0)) * (h - m.t - m.b);
-
-    g.lineWidth = 1;
-    g.textBaseline = 'middle';
-    scales.forEach((sc, k) => {
-      g.fillStyle = sc.color;
-      g.textAlign = k === 0 ? 'right' : 'left';
-      sc.ticks.forEach((v, i) => {
-        const y = Math.round(Y(sc, v)) + 0.5;
-        if (k === 0) {
-          g.strokeStyle = '#eef0f3';
-          g.beginPath(); g.moveTo(m.l, y); g.lineTo(w - m.r, y); g.stroke();
-        }
-        g.fillText(sc.labels[i], k === 0 ? m.l - 5 : w - m.r + 5, y);
-      });
-    });
-    const xt = niceTicks(x0, x1, Math.max(2, Math.floor((w - m.l - m.r) / 70)), this.opts.integerX === false ? 0 : 1);
-    g.fillStyle = '#6b7280';
-    g.textAlign = 'center';
-    g.textBaseline = 'top';
-    g.strokeStyle = '#eef0f3';
-    for (const v of xt.ticks) {
-      const x = Math.round(X(v)) + 0.5;
-      g.beginPath(); g.moveTo(x, m.t); g.lineTo(x, h - m.b); g.stroke();
-      g.fillText(tickLabel(v, xt.step), x, h - m.b + 4);
+    const shape = JSON.stringify([visible.map((s) => [s.name, s.color]), groups.length, distr, smoothing > 0, w > 0]);
+    const data = [xs];
+    for (const y of ys) {
+      data.push(y);
+      if (smoothing > 0) data.push(emaSmooth(y, smoothing));
     }
-    g.strokeStyle = '#cbd5e1';
-    g.beginPath(); g.moveTo(m.l + 0.5, m.t); g.lineTo(m.l + 0.5, h - m.b + 0.5); g.lineTo(w - m.r, h - m.b + 0.5); g.stroke();
-
-    groups.forEach((grp, k) => {
-      for (const s of grp) {
-        const pts = s.points;
-        g.strokeStyle = s.color;
-        g.fillStyle = s.color;
-        g.lineWidth = 1.8;
-        g.lineJoin = 'round';
-        g.beginPath();
-        pts.forEach((p, i) => (i === 0 ? g.moveTo(X(p[0]), Y(scales[k], p[1])) : g.lineTo(X(p[0]), Y(scales[k], p[1]))));
-        g.stroke();
-        if (pts.length <= 40) {
-          for (const p of pts) { g.beginPath(); g.arc(X(p[0]), Y(scales[k], p[1]), 2.4, 0, 2 * Math.PI); g.fill(); }
-        }
-      }
-    });
-
-    if (this.hover !== null) {
-      const xv = x0 + ((this.hover - m.l) / (w - m.l - m.r)) * (x1 - x0);
-      g.strokeStyle = '#94a3b8';
-      g.beginPath(); g.moveTo(this.hover + 0.5, m.t); g.lineTo(this.hover + 0.5, h - m.b); g.stroke();
-      const parts = [];
-      for (const s of visible) {
-        let best = s.points[0];
-        for (const p of s.points) if (Math.abs(p[0] - xv) < Math.abs(best[0] - xv)) best = p;
-        parts.push(`${s.name}@${best[0]} ${this.format(best[1])}`);
-      }
-      g.textAlign = 'left';
-      g.textBaseline = 'top';
-      g.fillStyle = '#111827';
-      g.fillText(parts.join('  '), m.l + 4, m.t + 2);
+    if (!this.plot || shape !== this.shape) {
+      this.create(visible, groups, distr, data, w, h);
+      this.shape = shape;
+      return;
+    }
+    // A zoomed chart stays zoomed when points arrive; otherwise it follows the new points.
+    const sx = this.plot.scales.x;
+    const old = this.plot.data[0];
+    const zoomed = old.length > 1 && (sx.min > old[0] || sx.max < old[old.length - 1]);
+    if (zoomed) {
+      const { min, max } = sx;
+      this.plot.setData(data, false);
+      this.plot.setScale('x', { min, max });
+    } else {
+      this.plot.setData(data);
     }
   }
+
+  destroy() {
+    if (this.plot) { this.plot.destroy(); this.plot = null; this.shape = ''; }
+  }
+
+  create(visible, groups, distr, data, w, h) {
+    this.destroy();
+    MDD.fill(this.box);
+    const smoothing = ChartSettings.smoothing > 0;
+    const scaleOf = (i) => (groups.length > 1 && i === 1 ? 'y2' : 'y');
+    const series = [{ label: 'step' }];
+    for (const [i, s] of visible.entries()) {
+      const scale = scaleOf(i);
+      // Smoothed: the raw line faint behind the smoothed one, as TensorBoard draws them.
+      series.push({ label: s.name, scale, stroke: smoothing ? `${s.color}55` : s.color, width: smoothing ? 1 : 1.8, spanGaps: true, points: { show: !smoothing && data[0].length <= 40, size: 5, fill: s.color } });
+      if (smoothing) series.push({ label: `${s.name} (smoothed)`, scale, stroke: s.color, width: 1.8, spanGaps: true, points: { show: false } });
+    }
+    const yRange = (d) => (u, min, max) => {
+      if (min === null || max === null) return [0, 1];
+      if (d === 3) return uPlot.rangeLog(min, max, 10, true);
+      if (d === 4) return uPlot.rangeAsinh(min, max, 1, true);
+      if (min === max) { const p = Math.abs(min) * 0.1 || 1; return [min - p, max + p]; }
+      const pad = (max - min) * 0.06;
+      return [min - pad, max + pad];
+    };
+    const scales = { x: { time: false } };
+    groups.forEach((_, k) => { scales[k === 0 ? 'y' : 'y2'] = { distr: distr[k], log: 10, asinh: 1, range: yRange(distr[k]) }; });
+    const ySize = (u, values) => (values ? Math.max(...values.map((v) => String(v).length), 1) * 6.5 + 14 : 40);
+    const axes = [
+      { font: FONT, stroke: '#6b7280', grid: GRID, ticks: { show: false }, incrs: STEP_INCRS, space: 60, values: (u, splits) => splits.map((v) => String(v)) },
+    ];
+    groups.forEach((g, k) => {
+      axes.push({
+        scale: k === 0 ? 'y' : 'y2',
+        side: k === 0 ? 3 : 1,
+        font: FONT,
+        stroke: groups.length > 1 ? visible[g[0]].color : '#6b7280',
+        grid: k === 0 ? GRID : { show: false },
+        ticks: { show: false },
+        size: ySize,
+        values: (u, splits) => splits.map(chartTick),
+      });
+    });
+    const opts = {
+      width: w,
+      height: h,
+      legend: { show: false },
+      cursor: { drag: { x: true, y: false, setScale: true }, points: { size: 6 } },
+      scales,
+      series,
+      axes,
+      hooks: { setCursor: [(u) => this.showLast(visible, u.cursor.idx)] },
+    };
+    this.plot = new uPlot(opts, data, this.box);
+    this.groups = groups;
+    this.distr = distr;
+    const canvas = this.plot.ctx.canvas;
+    canvas.dataset.chart = this.key;
+    canvas.setAttribute('role', 'img');
+    canvas.setAttribute('aria-label', this.opts.title);
+  }
+
+  /** The latest value of each series, or the values at data index `idx` (under the pointer). */
+  showLast(visible, idx) {
+    if (idx === null || idx === undefined || !this.plot) {
+      this.lastEl.textContent = visible.map((s) => `${s.name} ${this.format(s.points[s.points.length - 1][1])}`).join(' · ');
+      return;
+    }
+    const d = this.plot.data;
+    const per = ChartSettings.smoothing > 0 ? 2 : 1;
+    const parts = visible.map((s, i) => {
+      const raw = d[1 + i * per][idx];
+      const smooth = per === 2 ? d[2 + i * per][idx] : null;
+      const text = raw === null ? '—' : this.format(raw);
+      return `${s.name} ${text}${smooth !== null && smooth !== undefined ? ` (smoothed ${this.format(smooth)})` : ''}`;
+    });
+    this.lastEl.textContent = `step ${d[0][idx]}: ${parts.join(' · ')}`;
+  }
+
+  /** What the chart shows now, for the browser test: scales, settings and the drawn values. */
+  state() {
+    const u = this.plot;
+    if (!u) return { drawn: false };
+    return {
+      drawn: true,
+      log: ChartSettings.log,
+      distr: this.distr,
+      smoothing: ChartSettings.smoothing,
+      series: u.series.slice(1).map((s) => s.label),
+      x: [u.scales.x.min, u.scales.x.max],
+      steps: [u.data[0][0], u.data[0][u.data[0].length - 1]],
+      y: [u.scales.y.min, u.scales.y.max],
+      data: u.data.slice(1),
+    };
+  }
 }
+
+/** Redraw every chart when the page's settings change. */
+ChartSettings.listeners.push(() => { for (const c of mddCharts.values()) c.redraw(); });

@@ -50,6 +50,8 @@ const MDD = {
       if (v === null || v === undefined || v === false) continue;
       if (k === 'class') e.className = v;
       else if (k === 'text') e.textContent = v;
+      // Through the CSSOM, which a Content-Security-Policy without 'unsafe-inline' styles allows.
+      else if (k === 'style') e.style.cssText = v;
       else if (k.startsWith('on')) e.addEventListener(k.slice(2), v);
       else e.setAttribute(k, v === true ? '' : v);
     }

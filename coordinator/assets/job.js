@@ -125,6 +125,25 @@
     probe.evalPoints = state.evals.size;
   }
 
+  /** The charts' settings (log scale, smoothing: every chart of the page, kept in the browser) and the CSV
+   * downloads of the job's history. */
+  function setupControls() {
+    const log = document.getElementById('log-y');
+    const smooth = document.getElementById('smoothing');
+    const shown = document.getElementById('smoothing-value');
+    log.checked = ChartSettings.log;
+    smooth.value = String(ChartSettings.smoothing);
+    shown.textContent = ChartSettings.smoothing.toFixed(2);
+    log.addEventListener('change', () => ChartSettings.set({ log: log.checked }));
+    smooth.addEventListener('input', () => {
+      const v = Number(smooth.value);
+      shown.textContent = v.toFixed(2);
+      ChartSettings.set({ smoothing: v });
+    });
+    document.getElementById('csv-metrics').href = `${base}/metrics.csv`;
+    document.getElementById('csv-evals').href = `${base}/evals.csv`;
+  }
+
   /** A row's five figures; images keep their element when the URL is unchanged (no flicker). */
   function figures(row, container, captions) {
     const have = new Map((row ? row.images : []).map((i) => [i.kind, i]));
@@ -142,7 +161,9 @@
       }
       if (!captions) return node;
       const dims = im ? ` · ${im.width}×${im.height}` : '';
-      return el('figure', { class: kind === 'input' ? 'input' : null }, el('figcaption', {}, label + dims), node);
+      // The input of the nearest step with a thumbnail, when the maps' step sent none (an exchange's step).
+      const other = kind === 'input' && im && row.input_step !== null && row.input_step !== row.step ? ` · of step ${row.input_step}` : '';
+      return el('figure', { class: kind === 'input' ? 'input' : null }, el('figcaption', {}, label + other + dims), node);
     });
   }
 
@@ -262,6 +283,7 @@
     es.addEventListener('resync', loadAll);
   }
 
+  setupControls();
   // Listen first, then load: events that arrive meanwhile merge with what the load returns.
   connect();
   loadAll();

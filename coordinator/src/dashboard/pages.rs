@@ -1,5 +1,6 @@
-//! The dashboard's pages and their static assets (hand-written HTML, CSS and JS in `coordinator/assets/`),
-//! embedded in the binary so that the dashboard works on a cluster without internet access.
+//! The dashboard's pages and their static assets (hand-written HTML, CSS and JS in `coordinator/assets/`, and
+//! the charting library uPlot with its licence in `coordinator/assets/vendor/`), embedded in the binary so that
+//! the dashboard works on a cluster without internet access.
 //!
 //! - `/`: the overview (jobs and workers)
 //! - `/jobs/{id}`: one job (curves, validation, the latest sample row, the gallery over training)
@@ -16,7 +17,7 @@ const JOB_HTML: &str = include_str!("../../assets/job.html");
 const COMPARE_HTML: &str = include_str!("../../assets/compare.html");
 
 /// (name, content type, body) of each asset under `/assets/`.
-const ASSETS: [(&str, &str, &str); 6] = [
+const ASSETS: [(&str, &str, &str); 9] = [
     (
         "dashboard.css",
         "text/css; charset=utf-8",
@@ -26,6 +27,21 @@ const ASSETS: [(&str, &str, &str); 6] = [
         "common.js",
         "text/javascript; charset=utf-8",
         include_str!("../../assets/common.js"),
+    ),
+    (
+        "uPlot.min.js",
+        "text/javascript; charset=utf-8",
+        include_str!("../../assets/vendor/uPlot.iife.min.js"),
+    ),
+    (
+        "uPlot.min.css",
+        "text/css; charset=utf-8",
+        include_str!("../../assets/vendor/uPlot.min.css"),
+    ),
+    (
+        "uPlot.LICENSE.txt",
+        "text/plain; charset=utf-8",
+        include_str!("../../assets/vendor/uPlot.LICENSE"),
     ),
     (
         "chart.js",
