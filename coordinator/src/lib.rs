@@ -6,12 +6,14 @@
 //! - [`store`]: the `Store` trait, its sled implementation, the persisted records and checkpoint blobs.
 //! - [`http`] and [`dashboard`]: probes, pages, JSON API and Prometheus metrics.
 //! - [`sweep`]: sweep files and their reports; [`commands`]: `serve`, the client commands, `demo`, `sweep`,
-//!   `bench-exchange`.
+//!   `bench-exchange`; [`history`]: a job's history as a table (the CSV of `coordinator history` and the
+//!   dashboard).
 
 pub mod commands;
 pub mod dashboard;
 pub mod error;
 pub mod grpc;
+pub mod history;
 pub mod http;
 pub mod state;
 pub mod store;

@@ -5,6 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_common::spec::Branch;
 use mdd_coordinator::commands::{bench_exchange, client as client_commands, demo, serve};
+use mdd_coordinator::dashboard::gallery_store::SampleBudget;
 use mdd_coordinator::grpc::auth::RequireToken;
 use mdd_coordinator::grpc::rate_limit;
 use mdd_coordinator::state;
@@ -68,6 +69,19 @@ enum Command {
     Sweep(mdd_coordinator::commands::sweep::SweepArgs),
     /// List jobs.
     Jobs {
+        #[command(flatten)]
+        conn: Connection,
+    },
+    /// Print a job's history: one row per branch and step with every loss term, the learning rate and the
+    /// timings; or its evaluations (--evals). Aligned text, or CSV (--csv) for pandas and spreadsheets.
+    History {
+        job: String,
+        /// CSV (a header row, RFC 4180) instead of aligned text.
+        #[arg(long)]
+        csv: bool,
+        /// The evaluations (validation and test metrics) instead of the training points.
+        #[arg(long)]
+        evals: bool,
         #[command(flatten)]
         conn: Connection,
     },
@@ -143,6 +157,29 @@ struct ServeArgs {
     /// Requests each gRPC connection may make at once above --max-rps.
     #[arg(long, env = "MDD_MAX_BURST", default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
     max_burst: u32,
+    /// Bytes of dashboard sample rows (the gallery's pictures) the store keeps per job, oldest rows going first
+    /// and the latest row always kept (e.g. 16MiB, 500KiB, 1048576).
+    #[arg(long, env = "MDD_SAMPLE_BYTES_PER_JOB", default_value = "16MiB", value_parser = parse_bytes)]
+    sample_bytes_per_job: u64,
+    /// Bytes of dashboard sample rows the store keeps over every job: the oldest rows go first.
+    #[arg(long, env = "MDD_SAMPLE_BYTES", default_value = "256MiB", value_parser = parse_bytes)]
+    sample_bytes: u64,
+}
+
+/// `16MiB`, `500KiB`, `2GiB` or plain bytes, up to 1 TiB.
+fn parse_bytes(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let (num, scale) = [("KiB", 1u64 << 10), ("MiB", 1 << 20), ("GiB", 1 << 30)]
+        .into_iter()
+        .find_map(|(suffix, scale)| t.strip_suffix(suffix).map(|n| (n, scale)))
+        .unwrap_or((t, 1));
+    let n: u64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a size (try 16MiB, 500KiB or 1048576)"))?;
+    n.checked_mul(scale)
+        .filter(|&b| b <= 1 << 40)
+        .ok_or_else(|| format!("'{s}' is more than 1 TiB"))
 }
 
 /// `500ms`, `15s`, `2m`, or plain seconds.
@@ -211,6 +248,10 @@ fn main() -> anyhow::Result<()> {
                         max_rps: a.max_rps,
                         max_burst: a.max_burst,
                     },
+                    samples: SampleBudget {
+                        per_job: a.sample_bytes_per_job,
+                        total: a.sample_bytes,
+                    },
                 };
                 serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token), options).await
             }
@@ -225,6 +266,12 @@ fn main() -> anyhow::Result<()> {
             } => client_commands::report(&conn.coordinator, &sweep, split, json).await,
             Command::Sweep(a) => mdd_coordinator::commands::sweep::run(a).await,
             Command::Jobs { conn } => client_commands::jobs(&conn.coordinator).await,
+            Command::History {
+                job,
+                csv,
+                evals,
+                conn,
+            } => client_commands::history(&conn.coordinator, &job, csv, evals).await,
             Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
             Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,
             Command::Cancel { job, conn } => client_commands::cancel(&conn.coordinator, &job).await,
@@ -247,8 +294,22 @@ fn main() -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_duration;
+    use super::{parse_bytes, parse_duration};
     use std::time::Duration;
+
+    #[test]
+    fn sizes_parse_with_binary_units() {
+        assert_eq!(parse_bytes("16MiB").unwrap(), 16 << 20);
+        assert_eq!(parse_bytes("500KiB").unwrap(), 500 << 10);
+        assert_eq!(parse_bytes(" 2GiB ").unwrap(), 2 << 30);
+        assert_eq!(parse_bytes("0").unwrap(), 0);
+        assert_eq!(parse_bytes("1048576").unwrap(), 1 << 20);
+        assert!(parse_bytes("2TiB").is_err());
+        assert!(parse_bytes("1025GiB").unwrap_err().contains("1 TiB"));
+        assert!(parse_bytes("99999999999999999999GiB").is_err());
+        assert!(parse_bytes("-1MiB").is_err());
+        assert!(parse_bytes("lots").is_err());
+    }
 
     /// Every `serve` flag has help text and an environment variable (12-factor), shown by `--help`.
     #[test]
@@ -272,7 +333,7 @@ mod tests {
             assert!(env.starts_with("MDD_"), "--{id}: {env}");
             names.push(env);
         }
-        assert!(names.len() >= 10, "{names:?}");
+        assert!(names.len() >= 12, "{names:?}");
         for want in ["MDD_GRPC_ADDR", "MDD_HTTP_ADDR", "MDD_DATA_DIR"] {
             assert!(names.iter().any(|n| n == want), "{want} missing: {names:?}");
         }

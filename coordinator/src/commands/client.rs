@@ -1,5 +1,5 @@
-//! The client commands (`submit`, `jobs`, `status`, `watch`, `cancel`, `export`): gRPC calls to a running
-//! coordinator, printed for people.
+//! The client commands (`submit`, `jobs`, `status`, `history`, `watch`, `cancel`, `export`): gRPC calls to a
+//! running coordinator, printed for people (and `history --csv` for programs).
 
 use crate::sweep::report::{Split, SweepReport};
 use anyhow::{bail, Context};
@@ -233,6 +233,28 @@ pub async fn status(url: &str, job_id: &str) -> anyhow::Result<()> {
         .map_err(|s| refused("status", s))?
         .into_inner();
     print_status(&j);
+    Ok(())
+}
+
+/// Print a job's training points (or evaluations) as aligned text or CSV.
+pub async fn history(url: &str, job_id: &str, csv: bool, evals: bool) -> anyhow::Result<()> {
+    let mut c = connect(url).await?;
+    let h = c
+        .get_history(pb::GetHistoryRequest {
+            job_id: job_id.to_string(),
+        })
+        .await
+        .map_err(|s| refused("history", s))?
+        .into_inner();
+    let table = if evals {
+        let e: Vec<crate::history::Evaluation> = h.evals.iter().map(Into::into).collect();
+        crate::history::evaluations(&e)
+    } else {
+        let p: Vec<crate::history::TrainingPoint> = h.metrics.iter().map(Into::into).collect();
+        crate::history::training(&p)
+    };
+    let out = if csv { table.csv() } else { table.text() };
+    std::io::stdout().lock().write_all(out.as_bytes())?;
     Ok(())
 }
 

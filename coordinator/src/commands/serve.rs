@@ -2,6 +2,7 @@
 //! clock over one shared [`Coordinator`], until SIGINT or SIGTERM. gRPC is served over TLS when a certificate
 //! and key are given, and every connection's request rate is limited (a token bucket per connection).
 
+use crate::dashboard::gallery_store::SampleBudget;
 use crate::dashboard::Dashboard;
 use crate::grpc::auth::RequireToken;
 use crate::grpc::job_service::JobApi;
@@ -39,6 +40,8 @@ pub struct ServeOptions {
     /// None = plaintext.
     pub tls: Option<TlsFiles>,
     pub rate_limit: RateLimit,
+    /// Bytes of dashboard sample rows the store keeps.
+    pub samples: SampleBudget,
 }
 
 /// A coordinator running in this process.
@@ -177,7 +180,8 @@ pub async fn start_with(
         r.context("the gRPC server failed")
     }));
 
-    let (dashboard, dashboard_feed) = Dashboard::start(core.clone(), stop_rx.clone());
+    let (dashboard, dashboard_feed) =
+        Dashboard::start(core.clone(), stop_rx.clone(), options.samples)?;
     tasks.push(dashboard_feed);
     let app = http::router(core.clone(), &dashboard);
     let http_stop = stop_rx.clone();

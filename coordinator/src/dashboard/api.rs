@@ -3,6 +3,7 @@
 //! - `GET /api/overview`: `{jobs, workers, now_ms}` (the overview page)
 //! - `GET /api/jobs`, `GET /api/jobs/{id}`: job summaries; one job with its spec, runs and checkpoints
 //! - `GET /api/jobs/{id}/metrics`, `/evals`: every reported training point and evaluation
+//! - `GET /api/jobs/{id}/metrics.csv`, `/evals.csv`: the same as CSV downloads ([`crate::history`])
 //! - `GET /api/jobs/{id}/samples`: the latest sample row and the gallery over training, with image URLs
 //! - `GET /api/jobs/{id}/samples/{step}/{image}.png`: one picture of a row
 //! - `GET /api/workers`: workers with branch, state, last heartbeat and speed
@@ -13,6 +14,7 @@ use super::compare::{self, BranchChoice, Comparison};
 use super::sample_row::{ImageKind, SampleRow};
 use super::views::{self, JobDetail, JobSummary, WorkerSummary};
 use super::Dashboard;
+use crate::history::{self, Evaluation, TrainingPoint};
 use crate::store::records::{now_ms, EvalRecord, JobRecord, MetricRecord};
 use axum::extract::{Path, Query, State};
 use axum::http::header;
@@ -46,6 +48,8 @@ pub struct RowMeta {
     pub sample_id: String,
     pub at_ms: i64,
     pub images: Vec<ImageMeta>,
+    /// The step of the input picture (the row's own, or the nearest with a thumbnail).
+    pub input_step: Option<u64>,
 }
 
 /// A job's sample rows: the newest, and those kept over training (oldest first).
@@ -77,11 +81,12 @@ fn row_meta(job_id: &str, row: &SampleRow) -> RowMeta {
                 height: p.height,
             })
             .collect(),
+        input_step: row.input_step,
     }
 }
 
 pub fn samples_view(dash: &Dashboard, job_id: &str) -> SamplesView {
-    match dash.galleries.get(job_id) {
+    match dash.gallery(job_id) {
         Some(g) => SamplesView {
             latest: g.latest().map(|r| row_meta(job_id, r)),
             gallery: g.rows().iter().map(|r| row_meta(job_id, r)).collect(),
@@ -123,6 +128,45 @@ pub async fn evals(
     Ok(Json(dash.core.history(&id)?.1))
 }
 
+/// A CSV download named after the job.
+fn csv_download(job_id: &str, what: &str, body: String) -> Response {
+    // Job ids are the coordinator's own (`job-000001`); anything else is kept out of the header.
+    let name: String = job_id
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .take(64)
+        .collect();
+    (
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}-{what}.csv\""),
+            ),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+pub async fn metrics_csv(State(dash): Dash, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let points: Vec<TrainingPoint> = dash.core.history(&id)?.0.iter().map(Into::into).collect();
+    Ok(csv_download(
+        &id,
+        "metrics",
+        history::training(&points).csv(),
+    ))
+}
+
+pub async fn evals_csv(State(dash): Dash, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let evals: Vec<Evaluation> = dash.core.history(&id)?.1.iter().map(Into::into).collect();
+    Ok(csv_download(
+        &id,
+        "evals",
+        history::evaluations(&evals).csv(),
+    ))
+}
+
 pub async fn samples(
     State(dash): Dash,
     Path(id): Path<String>,
@@ -143,11 +187,10 @@ pub async fn sample_image(
                 "no picture '{file}': rows have input.png, sup_depth.png, sup_sigma.png, unsup_depth.png and unsup_sigma.png"
             ))
         })?;
-    let gallery = dash.galleries.get(&id).ok_or_else(|| {
-        ApiError::not_found(format!(
-            "job '{id}' has no sample rows in this coordinator's memory"
-        ))
-    })?;
+    dash.core.registry().job(&id)?;
+    let gallery = dash
+        .gallery(&id)
+        .ok_or_else(|| ApiError::not_found(format!("job '{id}' has no sample rows yet")))?;
     let row = gallery.row(step).ok_or_else(|| {
         ApiError::not_found(format!(
             "job '{id}' keeps no sample row of step {step} (see /api/jobs/{id}/samples for the rows kept)"

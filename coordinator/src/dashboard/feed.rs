@@ -1,5 +1,6 @@
 //! The dashboard's background task: it follows the coordinator's events, keeps the progress tracker current
-//! and renders a sample row whenever a branch's report completes a newer step's pictures.
+//! and renders a sample row whenever a branch's report completes a newer step's pictures (into the gallery and
+//! the store).
 
 use super::sample_row;
 use super::Dashboard;
@@ -36,8 +37,9 @@ pub async fn run(
     }
 }
 
-/// Render the newest complete row of `m`'s job if it is newer than the job's latest row.
-async fn render_row(dash: &Dashboard, m: &MetricRecord) -> anyhow::Result<()> {
+/// Render the newest complete row of `m`'s job if it is newer than the job's latest row (in memory, or stored
+/// before a restart).
+async fn render_row(dash: &Arc<Dashboard>, m: &MetricRecord) -> anyhow::Result<()> {
     let (branches, steps_total) = {
         let reg = dash.core.registry();
         match reg.job(&m.job_id) {
@@ -48,18 +50,21 @@ async fn render_row(dash: &Dashboard, m: &MetricRecord) -> anyhow::Result<()> {
     let Some(source) = sample_row::assemble(&dash.core.live, &m.job_id, branches) else {
         return Ok(());
     };
-    if dash
-        .galleries
-        .latest_key(&m.job_id)
-        .is_some_and(|latest| (m.generation, source.step) <= latest)
-    {
+    let latest = dash
+        .gallery(&m.job_id)
+        .and_then(|g| g.latest().map(|r| (r.generation, r.step)));
+    if latest.is_some_and(|latest| (m.generation, source.step) <= latest) {
         return Ok(());
     }
     let (generation, at_ms) = (m.generation, m.at_ms);
-    let row = tokio::task::spawn_blocking(move || source.render(generation, at_ms))
-        .await
-        .context("the rendering task panicked")??;
-    dash.galleries.offer(&m.job_id, steps_total, row);
+    let (job_id, d) = (m.job_id.clone(), dash.clone());
+    tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
+        let row = source.render(generation, at_ms)?;
+        d.offer_row(&job_id, steps_total, row);
+        Ok(())
+    })
+    .await
+    .context("the rendering task panicked")??;
     // Nobody listening is fine.
     let _ = dash.rows.send(m.job_id.clone());
     Ok(())

@@ -2,7 +2,7 @@
 //! the job's steps (the live convergence figure). Rows are due every `stride` steps, where the stride spreads
 //! the capacity over the job's planned steps; the last step is always kept; when more rows arrive than fit,
 //! every other one goes and the stride doubles. At most [`JOBS`] jobs keep galleries (the least recently
-//! updated one is dropped). Nothing here survives a coordinator restart.
+//! updated one is dropped). The store keeps the rows across restarts (`gallery_store.rs`).
 
 use super::sample_row::SampleRow;
 use std::collections::HashMap;
@@ -151,6 +151,7 @@ mod tests {
             sample_id: String::new(),
             at_ms: 0,
             images: vec![],
+            input_step: None,
         }
     }
 

@@ -4,7 +4,8 @@
 //! validation metrics, latest sample row and gallery over training, and the comparison of several jobs. The
 //! pages read the JSON API (`api.rs`) and follow a job live through server-sent events (`sse.rs`); `/metrics`
 //! is the Prometheus text (`metrics.rs`). The pictures are made from what the coordinator already receives
-//! (`sample_row.rs`, `images.rs`) by a background task (`feed.rs`) and kept in memory (`gallery.rs`).
+//! (`sample_row.rs`, `images.rs`) by a background task (`feed.rs`), kept in memory (`gallery.rs`) and in the
+//! store under a byte budget (`gallery_store.rs`), so that a restart keeps them.
 //!
 //! Every page is read-only: there is no cancel button (cancelling needs the service token of issue #7).
 
@@ -14,6 +15,7 @@ pub mod compare;
 pub mod exposition;
 pub mod feed;
 pub mod gallery;
+pub mod gallery_store;
 pub mod images;
 pub mod metrics;
 pub mod pages;
@@ -23,12 +25,14 @@ pub mod sse;
 pub mod views;
 
 use crate::state::Coordinator;
+use anyhow::Context;
 use axum::extract::State;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
-use gallery::Galleries;
+use gallery::{Galleries, Gallery};
+use gallery_store::{GalleryStore, SampleBudget};
 use progress::ProgressTracker;
 use std::sync::Arc;
 use tokio::sync::{broadcast, watch};
@@ -38,6 +42,8 @@ pub struct Dashboard {
     pub core: Arc<Coordinator>,
     pub progress: ProgressTracker,
     pub galleries: Galleries,
+    /// The galleries' rows in the store.
+    pub sample_rows: GalleryStore,
     /// Ids of jobs whose sample rows changed.
     rows: broadcast::Sender<String>,
     /// Set when the coordinator stops: live streams end.
@@ -46,22 +52,55 @@ pub struct Dashboard {
 
 impl Dashboard {
     /// The dashboard over `core`, with its background task (which ends when `stop` turns true). The progress
-    /// tracker starts from the metrics the store holds, so speeds and latest losses survive a restart.
+    /// tracker starts from the metrics the store holds, so speeds and latest losses survive a restart; sample
+    /// rows are kept in the store within `samples`.
     pub fn start(
         core: Arc<Coordinator>,
         stop: watch::Receiver<bool>,
-    ) -> (Arc<Dashboard>, JoinHandle<anyhow::Result<()>>) {
+        samples: SampleBudget,
+    ) -> anyhow::Result<(Arc<Dashboard>, JoinHandle<anyhow::Result<()>>)> {
         let events = core.events.subscribe();
+        let sample_rows = GalleryStore::open(core.store.clone(), samples, &|id| {
+            core.registry().job(id).is_ok()
+        })
+        .context("reading the stored sample rows")?;
         let dash = Arc::new(Dashboard {
             core,
             progress: ProgressTracker::default(),
             galleries: Galleries::default(),
+            sample_rows,
             rows: broadcast::channel(256).0,
             stop: stop.clone(),
         });
         dash.seed_progress();
         let task = tokio::spawn(feed::run(dash.clone(), events, stop));
-        (dash, task)
+        Ok((dash, task))
+    }
+
+    /// A job's gallery, from memory or else from the store; none for a job the coordinator does not have.
+    pub fn gallery(&self, job_id: &str) -> Option<Gallery> {
+        let steps_total = self.core.registry().job(job_id).ok()?.steps_total;
+        match self
+            .sample_rows
+            .gallery(&self.galleries, job_id, steps_total)
+        {
+            Ok(g) => g,
+            Err(e) => {
+                tracing::warn!(job = %job_id, "cannot read the job's stored sample rows: {e}");
+                self.galleries.get(job_id)
+            }
+        }
+    }
+
+    /// Give a job's gallery a new row, kept in the store too.
+    pub fn offer_row(&self, job_id: &str, steps_total: u64, row: sample_row::SampleRow) {
+        let known = |id: &str| self.core.registry().job(id).is_ok();
+        if let Err(e) = self
+            .sample_rows
+            .offer(&self.galleries, job_id, steps_total, row, &known)
+        {
+            tracing::warn!(job = %job_id, "the sample row is not stored: {e}");
+        }
     }
 
     fn seed_progress(&self) {
@@ -92,6 +131,8 @@ impl Dashboard {
             .route("/api/jobs/{id}", get(api::job))
             .route("/api/jobs/{id}/metrics", get(api::metrics))
             .route("/api/jobs/{id}/evals", get(api::evals))
+            .route("/api/jobs/{id}/metrics.csv", get(api::metrics_csv))
+            .route("/api/jobs/{id}/evals.csv", get(api::evals_csv))
             .route("/api/jobs/{id}/samples", get(api::samples))
             .route(
                 "/api/jobs/{id}/samples/{step}/{file}",

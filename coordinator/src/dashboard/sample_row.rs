@@ -1,10 +1,10 @@
 //! One row of the paper's convergence figure: a training sample's input and, for each branch, its depth and
 //! uncertainty at one step. Rows are assembled from the live view (the latest exchanged pair, the previews and
-//! thumbnails sent with metrics), so they cost no extra traffic.
+//! thumbnails sent with metrics), so they cost no extra traffic. An exchange carries no input picture: a row of
+//! an exchange's step takes the thumbnail of the nearest step a branch sent one with its metrics.
 
 use super::images::{self, Picture};
-use crate::state::live::LiveView;
-use bytes::Bytes;
+use crate::state::live::{LiveView, Thumbnail};
 use mdd_api::prediction::CheckedPrediction;
 use mdd_common::spec::Branch;
 use serde::Serialize;
@@ -61,6 +61,8 @@ pub struct SampleRow {
     pub at_ms: i64,
     /// The pictures this row has (a single-branch job has no pictures of the other branch), in display order.
     pub images: Vec<(ImageKind, Picture)>,
+    /// The step of the input picture: the row's own, or the nearest one with a thumbnail.
+    pub input_step: Option<u64>,
 }
 
 impl SampleRow {
@@ -69,12 +71,21 @@ impl SampleRow {
     }
 }
 
-/// What a row is made from: every branch's maps of one step and the input thumbnail of that step, if any.
+/// What a row is made from: every branch's maps of one step and the input thumbnail of that step, or of the
+/// nearest step when that step has none.
 #[derive(Clone, Debug)]
 pub struct RowSource {
     pub step: u64,
-    pub thumbnail: Option<Bytes>,
+    pub thumbnail: Option<Thumbnail>,
     pub maps: Vec<(Branch, CheckedPrediction)>,
+}
+
+/// The thumbnail of `step`, else the one of the nearest step (the earlier on a tie).
+fn nearest_thumbnail(thumbnails: &[Thumbnail], step: u64) -> Option<Thumbnail> {
+    thumbnails
+        .iter()
+        .min_by_key(|t| (t.step.abs_diff(step), t.step))
+        .cloned()
 }
 
 /// The newest step at which the live view holds maps of every branch in `branches`: from the latest
@@ -111,10 +122,7 @@ pub fn assemble(live: &LiveView, job_id: &str, branches: &[Branch]) -> Option<Ro
             })
             .collect();
         if let Some(maps) = maps {
-            let thumbnail = thumbnails
-                .iter()
-                .find(|t| t.step == step)
-                .map(|t| t.png.clone());
+            let thumbnail = nearest_thumbnail(&thumbnails, step);
             return Some(RowSource {
                 step,
                 thumbnail,
@@ -130,10 +138,14 @@ impl RowSource {
     /// input picture (and is logged); maps were checked when they arrived.
     pub fn render(&self, generation: u64, at_ms: i64) -> Result<SampleRow, images::PictureError> {
         let mut images = Vec::with_capacity(5);
-        if let Some(png) = &self.thumbnail {
-            match images::thumbnail(png, self.step) {
-                Ok(p) => images.push((ImageKind::Input, p)),
-                Err(e) => tracing::warn!(step = self.step, "{e}"),
+        let mut input_step = None;
+        if let Some(t) = &self.thumbnail {
+            match images::thumbnail(&t.png, t.step) {
+                Ok(p) => {
+                    images.push((ImageKind::Input, p));
+                    input_step = Some(t.step);
+                }
+                Err(e) => tracing::warn!(step = t.step, "{e}"),
             }
         }
         for (branch, maps) in &self.maps {
@@ -154,6 +166,7 @@ impl RowSource {
             sample_id,
             at_ms,
             images,
+            input_step,
         })
     }
 }
@@ -272,6 +285,41 @@ mod tests {
         live.set_preview("m", Branch::Sup, preview(2));
         live.set_preview("m", Branch::Unsup, preview(3));
         assert!(assemble(&live, "m", &both).is_none());
+    }
+
+    #[test]
+    fn a_row_of_an_exchange_step_takes_the_input_of_the_nearest_step() {
+        // metrics_every = 4: thumbnails at step 8 (sup) and 4 (unsup); the last exchange is of step 9, whose
+        // reports carried no thumbnail.
+        let live = LiveView::default();
+        let both = [Branch::Sup, Branch::Unsup];
+        live.set_pair(
+            "j",
+            LatestPair {
+                step: 9,
+                generation: 1,
+                sup: maps(9, 2, 3.0),
+                unsup: maps(9, 2, 4.0),
+                at_ms: 0,
+            },
+        );
+        live.set_thumbnail("j", Branch::Sup, thumb(8));
+        live.set_thumbnail("j", Branch::Unsup, thumb(4));
+        let src = assemble(&live, "j", &both).unwrap();
+        assert_eq!(src.step, 9);
+        assert_eq!(src.thumbnail.as_ref().map(|t| t.step), Some(8));
+        let row = src.render(1, 0).unwrap();
+        let kinds: Vec<ImageKind> = row.images.iter().map(|(k, _)| *k).collect();
+        assert_eq!(kinds, ImageKind::ALL.to_vec(), "the input tile is filled");
+        assert_eq!((row.step, row.input_step), (9, Some(8)));
+        // The row's own step wins, and of two equally near steps the earlier.
+        let own = [thumb(4), thumb(9), thumb(10)];
+        assert_eq!(nearest_thumbnail(&own, 9).map(|t| t.step), Some(9));
+        assert_eq!(
+            nearest_thumbnail(&[thumb(10), thumb(8)], 9).map(|t| t.step),
+            Some(8)
+        );
+        assert!(nearest_thumbnail(&[], 9).is_none());
     }
 
     #[test]

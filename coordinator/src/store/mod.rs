@@ -4,9 +4,11 @@
 pub mod blobs;
 pub mod fault_hook;
 pub mod records;
+pub mod sample_rows;
 pub mod sled_store;
 
 use crate::store::records::{CheckpointRecord, EvalRecord, JobRecord, MetricRecord, WorkerRecord};
+use crate::store::sample_rows::SampleRowStore;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -41,7 +43,8 @@ impl IdKind {
 
 /// Jobs, workers, metrics history, evaluations and the checkpoint index. Writes replace a record with the same
 /// key; reads return records in key order (jobs and workers by id, metrics and checkpoints by branch then step).
-pub trait Store: Send + Sync + 'static {
+/// The dashboard's sample rows are a record kind of their own ([`SampleRowStore`]).
+pub trait Store: SampleRowStore + Send + Sync + 'static {
     /// The next number of a kind of id (1, 2, 3, ... per kind), never handed out twice, across restarts too.
     fn next_id(&self, kind: IdKind) -> Result<u64, StoreError>;
     /// The store answers reads (for readiness probes).

@@ -62,6 +62,11 @@ impl SledStore {
         Ok(store)
     }
 
+    /// The tree of a record kind kept in a file of its own (`sample_rows.rs`); opened once, then shared.
+    pub(crate) fn tree(&self, name: &str) -> Result<sled::Tree, StoreError> {
+        self.db.open_tree(name).map_err(backend("open tree"))
+    }
+
     fn put<T: Serialize>(tree: &sled::Tree, key: &str, value: &T) -> Result<(), StoreError> {
         let bytes = serde_json::to_vec(value).expect("records always serialise to JSON");
         tree.insert(key, bytes).map_err(backend("write"))?;
