@@ -173,9 +173,11 @@ class LineChart {
     const series = [{ label: 'step' }];
     for (const [i, s] of visible.entries()) {
       const scale = scaleOf(i);
-      // Smoothed: the raw line faint behind the smoothed one, as TensorBoard draws them.
-      series.push({ label: s.name, scale, stroke: smoothing ? `${s.color}55` : s.color, width: smoothing ? 1 : 1.8, spanGaps: true, points: { show: !smoothing && data[0].length <= 40, size: 5, fill: s.color } });
-      if (smoothing) series.push({ label: `${s.name} (smoothed)`, scale, stroke: s.color, width: 1.8, spanGaps: true, points: { show: false } });
+      // Smoothed: the raw line faint behind the smoothed one, as TensorBoard draws them. Short series get dots
+      // on the line drawn in full colour, so that a single point (a first validation) shows.
+      const dots = { show: data[0].length <= 40, size: 5, fill: s.color };
+      series.push({ label: s.name, scale, stroke: smoothing ? `${s.color}55` : s.color, width: smoothing ? 1 : 1.8, spanGaps: true, points: smoothing ? { show: false } : dots });
+      if (smoothing) series.push({ label: `${s.name} (smoothed)`, scale, stroke: s.color, width: 1.8, spanGaps: true, points: dots });
     }
     const yRange = (d) => (u, min, max) => {
       if (min === null || max === null) return [0, 1];

@@ -5,8 +5,9 @@
 //! - a headless Chromium (Debian's `chromium`, installed by `deploy/ci-tools.sh`) opens the job page while the
 //!   job runs: the loss curves are drawn in both branches' colours, the five pictures of the latest sample
 //!   have the right sizes and content, new metric points arrive without a reload, and the final row arrives
-//!   live. Screenshots of every page on a laptop (1366×768) and a phone (390×844) go to
-//!   `target/dashboard-screenshots/`.
+//!   live; the charts' log scale and smoothing change what is drawn, a drag zooms and a double-click resets,
+//!   and the CSV link downloads the history. Screenshots of every page on a laptop (1366×768) and a phone
+//!   (390×844) go to `target/dashboard-screenshots/`.
 //!
 //! Without chromium the browser half is skipped with a notice, unless `CI` is set (then it fails).
 
@@ -395,6 +396,182 @@ fn shoot(b: &mut mdd_e2e::cdp::Browser, dir: &Path, name: &str, want: (u32, u32)
         .unwrap();
 }
 
+/// The drawn state of a chart (`chart.js`'s `state()`), once its pending redraw has run.
+fn chart_state(b: &mut mdd_e2e::cdp::Browser, key: &str) -> Value {
+    std::thread::sleep(Duration::from_millis(300));
+    b.eval(&format!("mddCharts.get('{key}').state()")).unwrap()
+}
+
+/// A checksum of a chart canvas's pixels: it changes when what is drawn changes.
+fn chart_pixels(b: &mut mdd_e2e::cdp::Browser, key: &str) -> u64 {
+    b.eval(&format!(
+        "(() => {{ const c = document.querySelector('canvas[data-chart=\"{key}\"]'); \
+         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let h = 0; \
+         for (let i = 0; i < d.length; i++) h = (h * 31 + d[i] * (i % 977 + 1)) % 2147483647; return h; }})()"
+    ))
+    .unwrap()
+    .as_u64()
+    .unwrap()
+}
+
+fn mouse(b: &mut mdd_e2e::cdp::Browser, kind: &str, x: f64, y: f64, clicks: u32) {
+    b.call(
+        "Input.dispatchMouseEvent",
+        serde_json::json!({ "type": kind, "x": x, "y": y, "button": "left",
+            "buttons": if kind == "mouseReleased" { 0 } else { 1 }, "clickCount": clicks }),
+    )
+    .unwrap();
+}
+
+/// The page's chart settings: log scale and smoothing redraw every chart, drag zooms, double-click resets.
+fn chart_controls(b: &mut mdd_e2e::cdp::Browser) {
+    const KEY: &str = "loss:total";
+    b.eval(&format!(
+        "document.querySelector('[data-chart-box=\"{KEY}\"]').scrollIntoView({{ block: 'center' }})"
+    ))
+    .unwrap();
+    let linear = chart_state(b, KEY);
+    assert_eq!(linear["drawn"], true, "{linear}");
+    assert_eq!(linear["log"], false, "{linear}");
+    let linear_ink = chart_pixels(b, KEY);
+
+    // Log scale: every y axis of the chart becomes logarithmic (or asinh where values can be negative).
+    b.eval("document.getElementById('log-y').click()").unwrap();
+    let log = chart_state(b, KEY);
+    assert_eq!(log["log"], true, "{log}");
+    assert!(
+        log["distr"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d.as_u64() >= Some(3)),
+        "{log}"
+    );
+    assert_ne!(
+        chart_pixels(b, KEY),
+        linear_ink,
+        "log scale drew the same chart"
+    );
+    // Every chart follows the page's setting.
+    let lr = chart_state(b, "timing:lr");
+    assert_eq!(lr["log"], true, "{lr}");
+    b.eval("document.getElementById('log-y').click()").unwrap();
+    assert_eq!(chart_state(b, KEY)["log"], false);
+
+    // Smoothing off: one line per series, the values themselves.
+    let set_smoothing = |b: &mut mdd_e2e::cdp::Browser, v: &str| {
+        b.eval(&format!(
+            "(() => {{ const s = document.getElementById('smoothing'); s.value = '{v}'; \
+             s.dispatchEvent(new Event('input')); return document.getElementById('smoothing-value').textContent; }})()"
+        ))
+        .unwrap()
+    };
+    assert_eq!(set_smoothing(b, "0"), "0.00");
+    let raw = chart_state(b, KEY);
+    let raw_ink = chart_pixels(b, KEY);
+    let names: Vec<&str> = raw["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["sup", "unsup"], "{raw}");
+    // Smoothing 0.9: each series gets its debiased moving average (TensorBoard's), drawn over the raw line:
+    // s₀ = y₀, s₁ = (0.9·0.1·y₀ + 0.1·y₁) / (1 − 0.9²).
+    assert_eq!(set_smoothing(b, "0.9"), "0.90");
+    let smooth = chart_state(b, KEY);
+    assert_ne!(
+        chart_pixels(b, KEY),
+        raw_ink,
+        "smoothing drew the same chart"
+    );
+    let series: Vec<&str> = smooth["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        series,
+        ["sup", "sup (smoothed)", "unsup", "unsup (smoothed)"],
+        "{smooth}"
+    );
+    let data = smooth["data"].as_array().unwrap();
+    let ys: Vec<f64> = data[0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    let ss: Vec<f64> = data[1]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect();
+    assert!(ys.len() >= 3 && ss.len() == ys.len(), "{smooth}");
+    assert_eq!(ss[0], ys[0]);
+    let want = (0.9 * 0.1 * ys[0] + 0.1 * ys[1]) / (1.0 - 0.81);
+    assert!(
+        (ss[1] - want).abs() <= 1e-9 * want.abs(),
+        "{} vs {want}",
+        ss[1]
+    );
+    assert_eq!(set_smoothing(b, "0.6"), "0.60");
+
+    // Drag across the middle of the plot: the x range narrows to the dragged steps; double-click resets it.
+    let full = chart_state(b, KEY);
+    let steps = (
+        full["steps"][0].as_f64().unwrap(),
+        full["steps"][1].as_f64().unwrap(),
+    );
+    assert_eq!(
+        (full["x"][0].as_f64(), full["x"][1].as_f64()),
+        (Some(steps.0), Some(steps.1)),
+        "{full}"
+    );
+    let rect = b
+        .eval(&format!(
+            "(() => {{ const r = document.querySelector('[data-chart-box=\"{KEY}\"] .u-over').getBoundingClientRect(); \
+             return [r.left, r.top, r.width, r.height]; }})()"
+        ))
+        .unwrap();
+    let r: Vec<f64> = rect
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let y = r[1] + r[3] / 2.0;
+    let (x0, x1) = (r[0] + r[2] * 0.3, r[0] + r[2] * 0.7);
+    mouse(b, "mouseMoved", x0, y, 0);
+    mouse(b, "mousePressed", x0, y, 1);
+    for k in 1..=5 {
+        mouse(b, "mouseMoved", x0 + (x1 - x0) * k as f64 / 5.0, y, 0);
+    }
+    mouse(b, "mouseReleased", x1, y, 1);
+    let zoomed = chart_state(b, KEY);
+    let (zmin, zmax) = (
+        zoomed["x"][0].as_f64().unwrap(),
+        zoomed["x"][1].as_f64().unwrap(),
+    );
+    let span = steps.1 - steps.0;
+    assert!(
+        zmin > steps.0 + 0.2 * span && zmax < steps.1 - 0.2 * span && zmin < zmax,
+        "not zoomed to the dragged steps: {zoomed}"
+    );
+    for clicks in [1, 2] {
+        mouse(b, "mousePressed", x0, y, clicks);
+        mouse(b, "mouseReleased", x0, y, clicks);
+    }
+    let reset = chart_state(b, KEY);
+    assert_eq!(
+        (reset["x"][0].as_f64(), reset["x"][1].as_f64()),
+        (Some(steps.0), Some(steps.1)),
+        "double-click did not reset the zoom: {reset}"
+    );
+}
+
 /// Check the job page (opened before the job started) while the job runs.
 fn watch_the_job_page(b: &mut mdd_e2e::cdp::Browser, cluster: &Cluster, dir: &Path) {
     b.wait_until(
@@ -514,6 +691,36 @@ fn after_the_job(b: &mut mdd_e2e::cdp::Browser, cluster: &Cluster, id: &str, dir
         "document.querySelectorAll('#val-table tr.test').length === 2",
     )
     .unwrap();
+    // The final row is the last exchange's, which carries no input picture: the row takes the nearest
+    // thumbnail, so all five pictures are there and none is flat.
+    b.wait_until(
+        "the final row's pictures",
+        Duration::from_secs(30),
+        ROW_LOADED,
+    )
+    .unwrap();
+    let images = b.eval(LATEST_IMAGES).unwrap();
+    let images = images.as_array().unwrap();
+    assert_eq!(images.len(), 5, "{images:?}");
+    for (im, kind) in images.iter().zip(KINDS) {
+        assert_eq!(im["kind"], kind);
+        assert!(
+            im["colours"].as_u64().unwrap() > 1,
+            "{kind} of the final row is flat: {im}"
+        );
+    }
+    // The CSV link downloads the training points.
+    let csv = b
+        .eval(
+            "(async () => { const a = document.getElementById('csv-metrics'); \
+             const r = await fetch(a.href); return [a.getAttribute('href'), r.headers.get('content-type'), await r.text()]; })()",
+        )
+        .unwrap();
+    assert_eq!(csv[0], format!("/api/jobs/{id}/metrics.csv"));
+    assert_eq!(csv[1], "text/csv; charset=utf-8");
+    let body = csv[2].as_str().unwrap();
+    assert!(body.starts_with("branch,step,total,"), "{body}");
+    assert_eq!(body.lines().count() as u64, 1 + 2 * STEPS, "{body}");
     let gallery = b
         .eval("document.querySelectorAll('#gallery img').length")
         .unwrap()
@@ -521,6 +728,8 @@ fn after_the_job(b: &mut mdd_e2e::cdp::Browser, cluster: &Cluster, id: &str, dir
         .unwrap();
     assert!(gallery >= 10, "gallery pictures: {gallery}");
     shoot(b, dir, "job-laptop-finished", (1366, 768));
+    chart_controls(b);
+    b.eval("window.scrollTo(0, 0)").unwrap();
 
     b.set_viewport(390, 844, 2.0, true).unwrap();
     b.navigate(&format!("http://{}/jobs/{id}", cluster.http))
