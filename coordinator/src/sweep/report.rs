@@ -184,4 +184,37 @@ mod tests {
         assert!(SweepReport::build("nope", &jobs, Split::Test).is_none());
         assert!(r.markdown().contains("3 jobs (3 succeeded), 1.0 min"));
     }
+
+    #[test]
+    fn the_markdown_table_has_each_row_and_branch_once() {
+        // Two rows of mutual jobs over two seeds each, as `coordinator report` lists them.
+        let both = [(pb::Branch::Sup, 0.2), (pb::Branch::Unsup, 0.3)];
+        let jobs: Vec<pb::JobStatus> = [
+            ("j1", "D", 1),
+            ("j2", "D", 2),
+            ("j3", "UT", 1),
+            ("j4", "UT", 2),
+        ]
+        .iter()
+        .map(|(id, row, seed)| status(id, row, *seed, &both))
+        .collect();
+        let md = SweepReport::build("s", &jobs, Split::Test)
+            .unwrap()
+            .markdown();
+        let table: Vec<&str> = md.lines().filter(|l| l.starts_with("| ")).collect();
+        assert_eq!(
+            table
+                .iter()
+                .map(|l| l.split(" | ").take(3).collect::<Vec<_>>().join(" | "))
+                .collect::<Vec<_>>(),
+            [
+                "| row | branch | seeds",
+                "| D | sup | 2",
+                "| D | unsup | 2",
+                "| UT | sup | 2",
+                "| UT | unsup | 2"
+            ],
+            "{md}"
+        );
+    }
 }
