@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_common::spec::Branch;
 use mdd_coordinator::commands::{bench_exchange, client as client_commands, demo, serve};
+use mdd_coordinator::dashboard::gallery_store::SampleBudget;
 use mdd_coordinator::dashboard_access::{DashboardAccess, LoginSettings};
 use mdd_coordinator::grpc::auth::RequireToken;
 use mdd_coordinator::grpc::connections::ConnectionLimits;
@@ -75,6 +76,19 @@ enum Command {
         #[command(flatten)]
         conn: Connection,
     },
+    /// Print a job's history: one row per branch and step with every loss term, the learning rate and the
+    /// timings; or its evaluations (--evals). Aligned text, or CSV (--csv) for pandas and spreadsheets.
+    History {
+        job: String,
+        /// CSV (a header row, RFC 4180) instead of aligned text.
+        #[arg(long)]
+        csv: bool,
+        /// The evaluations (validation and test metrics) instead of the training points.
+        #[arg(long)]
+        evals: bool,
+        #[command(flatten)]
+        conn: Connection,
+    },
     /// Show one job.
     Status {
         job: String,
@@ -130,57 +144,68 @@ enum Command {
     BenchExchange(bench_exchange::BenchArgs),
 }
 
+/// `coordinator serve`'s flags; each can come from its environment variable instead (12-factor style), the
+/// flag winning when both are given.
 #[derive(Args, Debug)]
 struct ServeArgs {
-    #[arg(long, default_value = "127.0.0.1:50051")]
+    /// Address the gRPC services (jobs, workers) listen on.
+    #[arg(long, env = "MDD_GRPC_ADDR", default_value = "127.0.0.1:50051")]
     grpc_addr: SocketAddr,
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// Address the HTTP side listens on: /healthz, /readyz, the dashboard and /metrics.
+    #[arg(long, env = "MDD_HTTP_ADDR", default_value = "127.0.0.1:8080")]
     http_addr: SocketAddr,
     /// Directory of the store and the checkpoint blobs.
-    #[arg(long, default_value = "coordinator-data")]
+    #[arg(long, env = "MDD_DATA_DIR", default_value = "coordinator-data")]
     data_dir: PathBuf,
     /// Dataset and weight paths of job specs must resolve (symlinks followed) under one of these directories
-    /// (repeatable); without it, under the working directory.
-    #[arg(long = "data-root")]
+    /// (repeatable); without it, under the working directory. In the environment: paths separated by ':'.
+    #[arg(long = "data-root", env = "MDD_DATA_ROOTS", value_delimiter = ':')]
     data_roots: Vec<PathBuf>,
     /// Accept dataset and weight paths anywhere this machine can read (no confinement; only on a machine you
     /// alone use: a job can then name any file).
-    #[arg(long, conflicts_with = "data_roots")]
+    #[arg(long, env = "MDD_ANY_DATA_PATH", conflicts_with = "data_roots")]
     any_data_path: bool,
     /// Serve without the bearer token (MDD_TOKEN / MDD_TOKEN_FILE): only on a machine you alone use.
-    #[arg(long)]
+    #[arg(long, env = "MDD_NO_AUTH")]
     no_auth: bool,
     /// A worker silent this long is lost and its job pauses (e.g. 15s, 500ms, 2m).
-    #[arg(long, default_value = "15s", value_parser = parse_duration)]
+    #[arg(long, env = "MDD_HEARTBEAT_TIMEOUT", default_value = "15s", value_parser = parse_duration)]
     heartbeat_timeout: Duration,
     /// Serve gRPC over TLS with this certificate chain (PEM; needs --tls-key). Clients then use https://.
-    #[arg(long, requires = "tls_key")]
+    #[arg(long, env = "MDD_TLS_CERT", requires = "tls_key")]
     tls_cert: Option<PathBuf>,
     /// The private key (PEM) of --tls-cert.
-    #[arg(long, requires = "tls_cert")]
+    #[arg(long, env = "MDD_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
     /// Requests per second each client (IP address) may make (sustained); more get ResourceExhausted.
-    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, env = "MDD_MAX_RPS", default_value_t = rate_limit::DEFAULT_MAX_RPS, value_parser = clap::value_parser!(u32).range(1..))]
     max_rps: u32,
     /// Requests each client (IP address) may make at once above --max-rps.
-    #[arg(long, default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, env = "MDD_MAX_BURST", default_value_t = rate_limit::DEFAULT_MAX_BURST, value_parser = clap::value_parser!(u32).range(1..))]
     max_burst: u32,
     /// Jobs the coordinator holds at most, in any state; more submissions get ResourceExhausted (delete or
     /// prune finished jobs to make room).
-    #[arg(long, default_value_t = admission::DEFAULT_MAX_JOBS, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
+    #[arg(long, env = "MDD_MAX_JOBS", default_value_t = admission::DEFAULT_MAX_JOBS, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
     max_jobs: usize,
     /// Memory one worker has for a training step, in GiB: a job whose estimated step does not fit is refused.
-    #[arg(long, default_value_t = admission::DEFAULT_WORKER_MEMORY_GIB, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    #[arg(long, env = "MDD_WORKER_MEMORY_GIB", default_value_t = admission::DEFAULT_WORKER_MEMORY_GIB, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     worker_memory_gib: u64,
     /// gRPC connections held at once; more are closed when accepted.
-    #[arg(long, default_value_t = ConnectionLimits::default().max_connections, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
+    #[arg(long, env = "MDD_MAX_CONNECTIONS", default_value_t = ConnectionLimits::default().max_connections, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|n| n as usize))]
     max_connections: usize,
     /// A gRPC connection that has not begun its handshake this long after it was accepted is closed.
-    #[arg(long, default_value = "10s", value_parser = parse_duration)]
+    #[arg(long, env = "MDD_HANDSHAKE_TIMEOUT", default_value = "10s", value_parser = parse_duration)]
     handshake_timeout: Duration,
     /// Concurrent calls (HTTP/2 streams) per gRPC connection.
-    #[arg(long, default_value_t = ConnectionLimits::default().max_streams, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    #[arg(long, env = "MDD_MAX_STREAMS", default_value_t = ConnectionLimits::default().max_streams, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     max_streams: u32,
+    /// Bytes of dashboard sample rows (the gallery's pictures) the store keeps per job, oldest rows going first
+    /// and the latest row always kept (e.g. 16MiB, 500KiB, 1048576).
+    #[arg(long, env = "MDD_SAMPLE_BYTES_PER_JOB", default_value = "16MiB", value_parser = parse_bytes)]
+    sample_bytes_per_job: u64,
+    /// Bytes of dashboard sample rows the store keeps over every job: the oldest rows go first.
+    #[arg(long, env = "MDD_SAMPLE_BYTES", default_value = "256MiB", value_parser = parse_bytes)]
+    sample_bytes: u64,
     #[command(flatten)]
     dashboard: DashboardArgs,
 }
@@ -190,17 +215,21 @@ struct ServeArgs {
 #[derive(Args, Debug)]
 struct DashboardArgs {
     /// Serve the dashboard read-only to anyone who reaches --http-addr, without a login.
-    #[arg(long, conflicts_with = "dashboard_token_file")]
+    #[arg(
+        long,
+        env = "MDD_DASHBOARD_ANONYMOUS",
+        conflicts_with = "dashboard_token_file"
+    )]
     dashboard_anonymous: bool,
     /// A file holding a separate token for the dashboard (read-only: it opens no gRPC call); without it the
     /// dashboard's login takes the service token.
     #[arg(long, env = "MDD_DASHBOARD_TOKEN_FILE")]
     dashboard_token_file: Option<PathBuf>,
     /// Mark the session cookie Secure (when a TLS proxy serves the dashboard over HTTPS).
-    #[arg(long)]
+    #[arg(long, env = "MDD_DASHBOARD_SECURE_COOKIE")]
     dashboard_secure_cookie: bool,
     /// Serve /metrics without credentials (for a Prometheus that sends no bearer token).
-    #[arg(long)]
+    #[arg(long, env = "MDD_METRICS_ANONYMOUS")]
     metrics_anonymous: bool,
 }
 
@@ -227,6 +256,22 @@ impl DashboardArgs {
             metrics_anonymous: self.metrics_anonymous,
         }))
     }
+}
+
+/// `16MiB`, `500KiB`, `2GiB` or plain bytes, up to 1 TiB.
+fn parse_bytes(s: &str) -> Result<u64, String> {
+    let t = s.trim();
+    let (num, scale) = [("KiB", 1u64 << 10), ("MiB", 1 << 20), ("GiB", 1 << 30)]
+        .into_iter()
+        .find_map(|(suffix, scale)| t.strip_suffix(suffix).map(|n| (n, scale)))
+        .unwrap_or((t, 1));
+    let n: u64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a size (try 16MiB, 500KiB or 1048576)"))?;
+    n.checked_mul(scale)
+        .filter(|&b| b <= 1 << 40)
+        .ok_or_else(|| format!("'{s}' is more than 1 TiB"))
 }
 
 /// `500ms`, `15s`, `2m`, or plain seconds.
@@ -314,7 +359,7 @@ fn main() -> anyhow::Result<()> {
                     (Some(_), true) => bail!("--no-auth given but a token is set ({TOKEN_ENV} or {TOKEN_FILE_ENV}); drop one"),
                     (None, false) => bail!(
                         "no service token: set {TOKEN_ENV} (e.g. `export {TOKEN_ENV}=$(openssl rand -hex 32)`) or {TOKEN_FILE_ENV}, \
-                         and give the same one to workers and clients; or pass --no-auth on a machine you alone use"
+                         and give the same one to workers and clients; or pass --no-auth (MDD_NO_AUTH=true) on a machine you alone use"
                     ),
                     (t, _) => t,
                 };
@@ -335,6 +380,10 @@ fn main() -> anyhow::Result<()> {
                         max_streams: a.max_streams,
                         ..ConnectionLimits::default()
                     },
+                    samples: SampleBudget {
+                        per_job: a.sample_bytes_per_job,
+                        total: a.sample_bytes,
+                    },
                 };
                 serve::serve(config, a.grpc_addr, a.http_addr, RequireToken::new(token), options).await
             }
@@ -349,6 +398,12 @@ fn main() -> anyhow::Result<()> {
             } => client_commands::report(&conn.coordinator, &sweep, split, json).await,
             Command::Sweep(a) => mdd_coordinator::commands::sweep::run(a).await,
             Command::Jobs { conn } => client_commands::jobs(&conn.coordinator).await,
+            Command::History {
+                job,
+                csv,
+                evals,
+                conn,
+            } => client_commands::history(&conn.coordinator, &job, csv, evals).await,
             Command::Status { job, conn } => client_commands::status(&conn.coordinator, &job).await,
             Command::Watch { job, conn } => client_commands::watch(&conn.coordinator, &job).await,
             Command::Cancel { job, conn } => client_commands::cancel(&conn.coordinator, &job).await,
@@ -379,7 +434,7 @@ fn main() -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_age, parse_duration};
+    use super::{parse_age, parse_bytes, parse_duration};
     use std::time::Duration;
 
     #[test]
@@ -390,6 +445,55 @@ mod tests {
         assert_eq!(parse_age("0").unwrap(), Duration::ZERO);
         assert!(parse_age("-1d").is_err());
         assert!(parse_age("later").is_err());
+    }
+
+    #[test]
+    fn sizes_parse_with_binary_units() {
+        assert_eq!(parse_bytes("16MiB").unwrap(), 16 << 20);
+        assert_eq!(parse_bytes("500KiB").unwrap(), 500 << 10);
+        assert_eq!(parse_bytes(" 2GiB ").unwrap(), 2 << 30);
+        assert_eq!(parse_bytes("0").unwrap(), 0);
+        assert_eq!(parse_bytes("1048576").unwrap(), 1 << 20);
+        assert!(parse_bytes("2TiB").is_err());
+        assert!(parse_bytes("1025GiB").unwrap_err().contains("1 TiB"));
+        assert!(parse_bytes("99999999999999999999GiB").is_err());
+        assert!(parse_bytes("-1MiB").is_err());
+        assert!(parse_bytes("lots").is_err());
+    }
+
+    /// Every `serve` flag has help text and an environment variable (12-factor), shown by `--help`.
+    #[test]
+    fn every_serve_flag_has_help_and_an_environment_variable() {
+        use clap::CommandFactory;
+        let mut cli = super::Cli::command();
+        let serve = cli
+            .find_subcommand_mut("serve")
+            .expect("a serve subcommand");
+        let mut names = Vec::new();
+        for arg in serve.get_arguments() {
+            let id = arg.get_id().as_str();
+            if arg.is_global_set() || id == "help" {
+                continue;
+            }
+            assert!(arg.get_help().is_some(), "--{id} has no help text");
+            let env = arg
+                .get_env()
+                .unwrap_or_else(|| panic!("--{id} has no environment variable"));
+            let env = env.to_string_lossy().to_string();
+            assert!(env.starts_with("MDD_"), "--{id}: {env}");
+            names.push(env);
+        }
+        assert!(names.len() >= 12, "{names:?}");
+        for want in ["MDD_GRPC_ADDR", "MDD_HTTP_ADDR", "MDD_DATA_DIR"] {
+            assert!(names.iter().any(|n| n == want), "{want} missing: {names:?}");
+        }
+        let help = serve.render_long_help().to_string();
+        for n in &names {
+            assert!(
+                help.contains(&format!("[env: {n}")),
+                "--help does not name {n}:\n{help}"
+            );
+        }
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! certificate and key are given; every client's request rate is limited (a token bucket per IP address),
 //! and connections are capped, given a handshake deadline and kept alive with HTTP/2 pings.
 
+use crate::dashboard::gallery_store::SampleBudget;
 use crate::dashboard::Dashboard;
 use crate::dashboard_access::DashboardAccess;
 use crate::grpc::auth::RequireToken;
@@ -45,6 +46,8 @@ pub struct ServeOptions {
     /// Who may read the dashboard (default: anyone; `coordinator serve` asks for a login unless told).
     pub dashboard: DashboardAccess,
     pub connections: ConnectionLimits,
+    /// Bytes of dashboard sample rows the store keeps.
+    pub samples: SampleBudget,
 }
 
 /// A coordinator running in this process.
@@ -226,7 +229,8 @@ pub async fn start_with(
         r.context("the gRPC server failed")
     }));
 
-    let (dashboard, dashboard_feed) = Dashboard::start(core.clone(), stop_rx.clone());
+    let (dashboard, dashboard_feed) =
+        Dashboard::start(core.clone(), stop_rx.clone(), options.samples)?;
     tasks.push(dashboard_feed);
     let app = http::router(core.clone(), &dashboard, &options.dashboard);
     if options.dashboard == DashboardAccess::Anonymous && !http_addr.ip().is_loopback() {
