@@ -2,7 +2,7 @@
 //! branch's depth network rebuilt from its checkpoint alone ([`LoadedModel`]).
 //!
 //! The image (any size; RGB, RGBA or grey; PNG or JPEG) is resized to the network's input size with the
-//! antialiased Lanczos-3 filter the data pipeline trains with ([`resize_image`]), goes through the network in
+//! antialiased Lanczos-3 filter the data pipeline trains with ([`resize_rgb8`]), goes through the network in
 //! eval mode, and the finest sigmoid disparity and log σ are resized back to the original size bilinearly
 //! (OpenCV `INTER_LINEAR`, as Monodepth2 upsamples with `align_corners = False`). Depth is then
 //! `disp_to_depth` of the full-size disparity: interpolating the disparity, not the depth, as Monodepth2 does.
@@ -19,7 +19,7 @@ use candle_core::{Device, Tensor};
 
 use crate::checkpoint::{self, CheckpointError};
 use crate::data::image_io::depth_png_bytes;
-use crate::data::resize::resize_image;
+use crate::data::resize::resize_rgb8;
 use crate::data::{DepthMap, Rgb8};
 use crate::geometry::disp_to_depth_value;
 use crate::init::SeededVarMap;
@@ -172,7 +172,7 @@ pub fn predict_image(
             height: net_h,
         });
     }
-    let input = resize_image(&rgb.to_image(), net_w, net_h);
+    let input = resize_rgb8(rgb, net_w, net_h).to_image();
     let x = Tensor::from_vec(input.data, (1, 3, net_h, net_w), dev)?;
     let out = net.forward_t(&x, false)?;
     let disp: Vec<f32> = out.disp[0].flatten_all()?.to_vec1()?;

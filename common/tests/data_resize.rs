@@ -1,34 +1,32 @@
 //! Image and depth resizing.
 
-use mdd_common::data::resize::{resize_depth_nearest, resize_image, resize_mask_nearest};
-use mdd_common::data::{DepthMap, Image, Mask};
+use mdd_common::data::resize::{resize_depth_nearest, resize_mask_nearest, resize_rgb8};
+use mdd_common::data::{DepthMap, Mask, Rgb8};
 
 #[test]
 fn constant_image_stays_constant() {
-    let img = Image {
-        c: 3,
+    let img = Rgb8 {
         h: 12,
         w: 20,
-        data: vec![0.3; 3 * 12 * 20],
+        data: vec![77; 3 * 12 * 20],
     };
     for (w, h) in [(10, 6), (7, 5), (40, 24)] {
-        let r = resize_image(&img, w, h);
-        assert_eq!((r.w, r.h, r.c), (w, h, 3));
-        assert!(r.data.iter().all(|v| (v - 0.3).abs() < 1e-5));
+        let r = resize_rgb8(&img, w, h);
+        assert_eq!((r.w, r.h), (w, h));
+        assert!(r.data.iter().all(|&v| v == 77));
     }
-    assert_eq!(resize_image(&img, 20, 12), img);
+    assert_eq!(resize_rgb8(&img, 20, 12), img);
 }
 
 #[test]
 fn downsampling_averages_fine_stripes() {
-    // Alternating 0/1 columns halved: antialiasing gives ≈ 0.5, not aliased 0s or 1s.
+    // Alternating 0/255 columns shrunk 4×: antialiasing gives ≈ 128, not aliased 0s or 255s.
     let (w, h) = (64, 8);
-    let mut data = vec![0.0; 3 * w * h];
-    for (i, v) in data.iter_mut().enumerate() {
-        *v = ((i % w) % 2) as f32;
-    }
-    let img = Image { c: 3, h, w, data };
-    let r = resize_image(&img, 16, 8);
+    let data = (0..w * h * 3)
+        .map(|i| if (i / 3) % w % 2 == 0 { 0 } else { 255 })
+        .collect();
+    let img = Rgb8 { h, w, data };
+    let r = resize_rgb8(&img, 16, 8).to_image();
     for x in 2..14 {
         assert!((r.at(0, 4, x) - 0.5).abs() < 0.02, "{}", r.at(0, 4, x));
     }

@@ -8,7 +8,7 @@ use super::calib::Calibration;
 use super::config::{DataConfig, GtSource, SparseSource};
 use super::error::DataError;
 use super::image::{DepthMap, Mask, Rgb8};
-use super::resize::{resize_depth_nearest, resize_image, resize_mask_nearest};
+use super::resize::{resize_depth_nearest, resize_mask_nearest, resize_rgb8};
 use super::sample::{FrameId, Sample, Side};
 use super::split::SplitLine;
 
@@ -113,7 +113,7 @@ pub fn assemble(
         let (frame, side) = view_of(line, f)?;
         let rgb = src.rgb(&line.folder, frame, side)?;
         check_size(src, line, frame, side, "image", (rgb.w, rgb.h), native)?;
-        frames.insert(f, resize_image(&rgb.to_image(), cfg.width, cfg.height));
+        frames.insert(f, resize_rgb8(&rgb, cfg.width, cfg.height).to_image());
     }
     let (frame, side) = (line.frame, line.side);
     let sparse_depth = match cfg.sparse_source {

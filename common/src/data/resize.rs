@@ -1,107 +1,200 @@
 //! Resizing images to the training resolution, and depth maps / masks by nearest neighbour.
 //!
-//! Images use a separable antialiased Lanczos-3 filter, the filter of PIL's `ANTIALIAS` that
-//! Monodepth2 resizes with: output pixel `i` is centred on input coordinate `(i + 0.5)·in/out`
-//! (pixel-area alignment, the `align_corners = False` convention), and when shrinking the
-//! kernel is widened by `in/out` so it averages over the input pixels it covers. Results are
-//! clamped to [0, 1] like PIL's 8-bit output. Equal sizes return the input unchanged.
+//! Images ([`resize_rgb8`], for the datasets and `predict`) go through Pillow's `ANTIALIAS` (`Image.LANCZOS`)
+//! resampler, the one Monodepth2 resizes its inputs with, reproduced in Pillow's own integer arithmetic:
+//! coefficients computed in f64 and rounded to 22-bit fixed point, a horizontal then a vertical pass, each
+//! rounded and clamped to 8 bits. So the frames are the bytes Monodepth2's `ToTensor` sees, divided by 255;
+//! `common/tests/data_resize_pillow.rs` checks them against Pillow's output on a fixture Pillow made.
+//!
+//! The filter is a separable Lanczos-3: output pixel `i` is centred on input coordinate `(i + 0.5)·in/out`
+//! (pixel-area alignment, the `align_corners = False` convention), and when shrinking the kernel is widened by
+//! `in/out` so it averages over the input pixels it covers. Equal sizes return the input unchanged.
 //!
 //! Intrinsics scale consistently with this alignment: `fx' = fx·s` and `cx' = (cx + 0.5)·s − 0.5`
 //! (see [`crate::data::calib::scale_intrinsics`]).
 
-use super::image::{DepthMap, Image, Mask};
+use super::image::{DepthMap, Mask, Rgb8};
 
 const LANCZOS_SUPPORT: f64 = 3.0;
 
+/// Pillow's `sinc_filter` (exactly 1 at 0).
 fn sinc(x: f64) -> f64 {
-    if x.abs() < 1e-12 {
+    if x == 0.0 {
         1.0
     } else {
-        let px = std::f64::consts::PI * x;
+        let px = x * std::f64::consts::PI;
         px.sin() / px
     }
 }
 
+/// Pillow's `lanczos_filter`: the window is `[-3, 3)`.
 fn lanczos3(x: f64) -> f64 {
-    if x.abs() >= LANCZOS_SUPPORT {
-        0.0
-    } else {
+    if (-LANCZOS_SUPPORT..LANCZOS_SUPPORT).contains(&x) {
         sinc(x) * sinc(x / LANCZOS_SUPPORT)
+    } else {
+        0.0
     }
 }
 
-/// For each output index, the first input index and the normalised weights it takes.
-struct Taps {
-    start: Vec<usize>,
-    weights: Vec<Vec<f32>>,
+/// Fixed-point bits of Pillow's 8-bit resampling (`PRECISION_BITS` of `libImaging/Resample.c`).
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// One pass's coefficients as Pillow computes them (`precompute_coeffs` + `normalize_coeffs_8bpc`): for
+/// output index `i`, taps `k[i·ksize ..][..len[i]]` apply to input indices `first[i] ..`.
+struct FixedTaps {
+    ksize: usize,
+    first: Vec<usize>,
+    len: Vec<usize>,
+    k: Vec<i32>,
 }
 
-fn taps(input: usize, output: usize) -> Taps {
-    let scale = output as f64 / input as f64;
-    let filter_scale = (1.0 / scale).max(1.0);
-    let support = LANCZOS_SUPPORT * filter_scale;
-    let mut start = Vec::with_capacity(output);
-    let mut weights = Vec::with_capacity(output);
+fn fixed_taps(input: usize, output: usize) -> FixedTaps {
+    let scale = input as f64 / output as f64;
+    let filterscale = scale.max(1.0);
+    let support = LANCZOS_SUPPORT * filterscale;
+    let ksize = support.ceil() as usize * 2 + 1;
+    let mut first = Vec::with_capacity(output);
+    let mut len = Vec::with_capacity(output);
+    let mut k = vec![0i32; output * ksize];
+    let ss = 1.0 / filterscale;
+    let mut w = vec![0f64; ksize];
     for i in 0..output {
-        let centre = (i as f64 + 0.5) / scale;
-        let lo = ((centre - support).floor().max(0.0)) as usize;
-        let hi = ((centre + support).ceil() as usize).min(input);
-        let mut w: Vec<f64> = (lo..hi)
-            .map(|j| lanczos3((j as f64 + 0.5 - centre) / filter_scale))
-            .collect();
-        let sum: f64 = w.iter().sum();
-        if sum.abs() > 1e-12 {
-            for x in &mut w {
-                *x /= sum;
-            }
+        let center = (i as f64 + 0.5) * scale;
+        // C's `(int)` truncates towards zero, as `as i64` does.
+        let lo = ((center - support + 0.5) as i64).max(0) as usize;
+        let hi = ((center + support + 0.5) as i64).min(input as i64) as usize;
+        let n = hi.saturating_sub(lo).min(ksize);
+        let mut sum = 0.0;
+        for (x, wx) in w[..n].iter_mut().enumerate() {
+            *wx = lanczos3(((x + lo) as f64 - center + 0.5) * ss);
+            sum += *wx;
         }
-        start.push(lo);
-        weights.push(w.into_iter().map(|x| x as f32).collect());
+        let one = f64::from(1u32 << PRECISION_BITS);
+        for (dst, &wx) in k[i * ksize..][..n].iter_mut().zip(&w[..n]) {
+            let wx = if sum != 0.0 { wx / sum } else { wx };
+            *dst = if wx < 0.0 {
+                (-0.5 + wx * one) as i32
+            } else {
+                (0.5 + wx * one) as i32
+            };
+        }
+        first.push(lo);
+        len.push(n);
     }
-    Taps { start, weights }
+    FixedTaps {
+        ksize,
+        first,
+        len,
+        k,
+    }
 }
 
-/// Resizes an image to `w × h` (antialiased Lanczos-3, clamped to [0, 1]).
-pub fn resize_image(img: &Image, w: usize, h: usize) -> Image {
-    if img.w == w && img.h == h {
-        return img.clone();
+// The sums below never wrap: the taps of one output sum to 1 (2^22 in fixed point) and their absolute values
+// to less than 2 (Lanczos-3's negative lobes; the unit test below checks it), so |sum| < 255 · 2 · 2^22 + 2^21
+// < 2^31. They are written as wrapping operations so that builds with overflow checks vectorise them too.
+
+/// Pillow's `clip8`: a fixed-point sum back to 8 bits, clamped.
+#[inline]
+fn clip8(v: i32) -> u8 {
+    if v >= (1 << PRECISION_BITS << 8) {
+        255
+    } else if v <= 0 {
+        0
+    } else {
+        (v >> PRECISION_BITS) as u8
     }
-    let tx = taps(img.w, w);
-    let ty = taps(img.h, h);
-    let mut out = Image::zeros(img.c, h, w);
-    let mut tmp = vec![0.0f32; img.h * w];
-    for ch in 0..img.c {
-        let src = img.channel(ch);
-        // Horizontal pass: img.h × w.
-        for y in 0..img.h {
-            let row = &src[y * img.w..(y + 1) * img.w];
-            for x in 0..w {
-                let s = tx.start[x];
-                let acc: f32 = tx.weights[x]
-                    .iter()
-                    .zip(&row[s..])
-                    .map(|(a, b)| a * b)
-                    .sum();
-                tmp[y * w + x] = acc;
+}
+
+/// Input rows the horizontal pass takes at once: their pixels are regrouped column by column, so that each
+/// tap multiplies `ROWS × 3` neighbouring values (one vector operation) instead of 3.
+const ROWS: usize = 8;
+
+/// The horizontal pass over rows `rows` of `src` (interleaved RGB, `sw` wide): `rows.len() × w` pixels.
+fn horizontal_rgb8(src: &[u8], sw: usize, rows: std::ops::Range<usize>, w: usize) -> Vec<u8> {
+    let t = fixed_taps(sw, w);
+    let nrows = rows.len();
+    let mut out = vec![0u8; nrows * w * 3];
+    // cols[(x · ROWS + r) · 3 + c]: pixel x of the block's row r.
+    let mut cols = vec![0u8; sw * ROWS * 3];
+    let half = 1i32 << (PRECISION_BITS - 1);
+    for block in (0..nrows).step_by(ROWS) {
+        let n = ROWS.min(nrows - block);
+        for r in 0..n {
+            let y = rows.start + block + r;
+            let line = &src[y * sw * 3..(y + 1) * sw * 3];
+            for (x, px) in line.chunks_exact(3).enumerate() {
+                cols[(x * ROWS + r) * 3..][..3].copy_from_slice(px);
             }
         }
-        // Vertical pass: h × w.
-        let dst = &mut out.data[ch * h * w..(ch + 1) * h * w];
-        for y in 0..h {
-            let s = ty.start[y];
-            for (k, &wt) in ty.weights[y].iter().enumerate() {
-                let src_row = &tmp[(s + k) * w..(s + k + 1) * w];
-                let dst_row = &mut dst[y * w..(y + 1) * w];
-                for (d, v) in dst_row.iter_mut().zip(src_row) {
-                    *d += wt * v;
+        // Rows n.. of a last, partial block hold stale values; their sums are not written.
+        for x in 0..w {
+            let k = &t.k[x * t.ksize..][..t.len[x]];
+            let taps = &cols[t.first[x] * ROWS * 3..][..k.len() * ROWS * 3];
+            let mut acc = [half; ROWS * 3];
+            for (&kx, col) in k.iter().zip(taps.chunks_exact(ROWS * 3)) {
+                for (a, &p) in acc.iter_mut().zip(col) {
+                    *a = a.wrapping_add(i32::from(p).wrapping_mul(kx));
                 }
             }
-            for d in &mut dst[y * w..(y + 1) * w] {
-                *d = d.clamp(0.0, 1.0);
+            for (r, sums) in acc.chunks_exact(3).take(n).enumerate() {
+                let px = &mut out[((block + r) * w + x) * 3..][..3];
+                for (o, &v) in px.iter_mut().zip(sums) {
+                    *o = clip8(v);
+                }
             }
         }
     }
     out
+}
+
+/// The vertical pass: `src` (interleaved RGB, `w` wide, its row 0 is input row `offset`) to `h` rows.
+fn vertical_rgb8(src: &[u8], w: usize, sh: usize, offset: usize, h: usize) -> Vec<u8> {
+    let t = fixed_taps(sh, h);
+    let n = w * 3;
+    let mut out = vec![0u8; h * n];
+    let mut acc = vec![0i32; n];
+    for (y, row) in out.chunks_exact_mut(n).enumerate() {
+        acc.fill(1 << (PRECISION_BITS - 1));
+        let k = &t.k[y * t.ksize..][..t.len[y]];
+        for (j, &ky) in k.iter().enumerate() {
+            let line = &src[(t.first[y] + j - offset) * n..][..n];
+            for (a, &p) in acc.iter_mut().zip(line) {
+                *a = a.wrapping_add(i32::from(p).wrapping_mul(ky));
+            }
+        }
+        for (o, &a) in row.iter_mut().zip(&acc) {
+            *o = clip8(a);
+        }
+    }
+    out
+}
+
+/// Resizes an 8-bit RGB image to `w × h` the way Pillow's `Image.resize(size, Image.LANCZOS)` does, to the
+/// byte (see the module docs). A dimension that keeps its size is not resampled, as in Pillow.
+pub fn resize_rgb8(img: &Rgb8, w: usize, h: usize) -> Rgb8 {
+    if (img.w, img.h) == (w, h) {
+        return img.clone();
+    }
+    if img.w == 0 || img.h == 0 || w == 0 || h == 0 {
+        return Rgb8 {
+            w,
+            h,
+            data: vec![0; w * h * 3],
+        };
+    }
+    let data = if img.w == w {
+        vertical_rgb8(&img.data, w, img.h, 0, h)
+    } else if img.h == h {
+        horizontal_rgb8(&img.data, img.w, 0..img.h, w)
+    } else {
+        // Only the input rows the vertical pass reads go through the horizontal one (as in Pillow).
+        let tv = fixed_taps(img.h, h);
+        let first = tv.first[0];
+        let last = tv.first[h - 1] + tv.len[h - 1];
+        let tmp = horizontal_rgb8(&img.data, img.w, first..last, w);
+        vertical_rgb8(&tmp, w, img.h, first, h)
+    };
+    Rgb8 { w, h, data }
 }
 
 /// The input index sampled by output index `i` under nearest-neighbour resizing.
@@ -142,5 +235,38 @@ pub fn resize_mask_nearest(mask: &Mask, w: usize, h: usize) -> Mask {
         h,
         w,
         data: resize_nearest_plane(&mask.data, mask.w, mask.h, w, h),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fixed_point_taps_sum_to_one_and_their_magnitudes_stay_below_the_wrap_bound() {
+        let one = 1i64 << PRECISION_BITS;
+        for (input, output) in [
+            (1242, 640),
+            (375, 192),
+            (1242, 416),
+            (320, 640),
+            (96, 192),
+            (7, 3),
+        ] {
+            let t = fixed_taps(input, output);
+            for i in 0..output {
+                let k = &t.k[i * t.ksize..][..t.len[i]];
+                let sum: i64 = k.iter().map(|&v| i64::from(v)).sum();
+                let abs: i64 = k.iter().map(|&v| i64::from(v).abs()).sum();
+                assert!(
+                    (sum - one).abs() <= k.len() as i64,
+                    "{input}->{output} [{i}]: {sum}"
+                );
+                // No sum of 8-bit values times these taps can wrap an i32.
+                assert!(abs < 2 * one, "{input}->{output} [{i}]: {abs}");
+                assert!(255 * 2 * one + (one >> 1) < i64::from(i32::MAX));
+                assert!(t.first[i] + t.len[i] <= input);
+            }
+        }
     }
 }
