@@ -92,6 +92,15 @@ pub fn flag_value<'a>(args: &'a [String], flag: &str) -> Option<&'a str> {
         .map(String::as_str)
 }
 
+/// The value of the environment variable `name` a container sets literally (`env[].value`), if it does.
+pub fn env_value<'a>(container: &'a Value, name: &str) -> Option<&'a str> {
+    container["env"]
+        .as_sequence()?
+        .iter()
+        .find(|e| e["name"].as_str() == Some(name))
+        .and_then(|e| e["value"].as_str())
+}
+
 /// The port of a `HOST:PORT` listen address or of an `http://HOST:PORT[/...]` URL.
 pub fn port_of(addr: &str) -> u16 {
     let rest = addr.split_once("://").map_or(addr, |(_, r)| r);

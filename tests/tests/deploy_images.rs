@@ -112,3 +112,40 @@ fn dockerfiles_pass_hadolint() {
     args.extend(files.iter().map(String::as_str));
     run_tool(&hadolint, &args, "hadolint");
 }
+
+/// The CUDA image's worker must accept `--device cuda`: its build enables the worker's own `cuda` feature
+/// (candle's CUDA backend features alone leave the worker refusing the device).
+#[test]
+fn the_cuda_image_builds_the_worker_with_its_cuda_feature() {
+    let all = dockerfile_instructions(&deploy_dir().join("Dockerfile.cuda"));
+    let default = all
+        .iter()
+        .filter(|(i, _)| i == "ARG")
+        .find_map(|(_, rest)| rest.strip_prefix("CARGO_FEATURES="))
+        .expect("an ARG CARGO_FEATURES with a default");
+    let features: Vec<&str> = default
+        .trim_matches('"')
+        .split([',', ' '])
+        .filter(|f| !f.is_empty())
+        .collect();
+    assert!(features.contains(&"cuda"), "CARGO_FEATURES={default}");
+    let build = all
+        .iter()
+        .find(|(i, rest)| i == "RUN" && rest.contains("cargo build"))
+        .map(|(_, rest)| rest.as_str())
+        .expect("a RUN cargo build");
+    assert!(build.contains("-p mdd-worker"), "{build}");
+    assert!(
+        build.contains("--features \"${CARGO_FEATURES}\"")
+            || build.contains("--features ${CARGO_FEATURES}"),
+        "the build does not pass CARGO_FEATURES to the worker: {build}"
+    );
+    // The worker's `cuda` feature is the one that turns candle's CUDA backend on.
+    let manifest = read(&deploy_dir().join("../worker/Cargo.toml"));
+    let cuda = manifest
+        .lines()
+        .find(|l| l.trim_start().starts_with("cuda ="))
+        .expect("worker/Cargo.toml has a `cuda` feature");
+    assert!(cuda.contains("\"candle-core/cuda\""), "{cuda}");
+    assert!(cuda.contains("\"mdd-common/cuda\""), "{cuda}");
+}

@@ -3,8 +3,8 @@
 
 use mdd_common::spec::JobSpec;
 use mdd_e2e::deploy::{
-    base_manifests, container_port, containers, find, flag_value, health_listen_addr, host_of,
-    http_get_paths, is_workload, k8s_dir, kustomization_resources, name_of, port_of, read,
+    base_manifests, container_port, containers, env_value, find, flag_value, health_listen_addr,
+    host_of, http_get_paths, is_workload, k8s_dir, kustomization_resources, name_of, port_of, read,
     run_tool, seq_of, str_of, strings, tool_or_skip, yaml_file, COORDINATOR_HTTP_PATHS,
     HEALTH_PATHS, K8S_TOKEN_FILE, KUBERNETES_VERSION, LIVENESS_PATH, READINESS_PATH,
 };
@@ -344,6 +344,7 @@ fn kustomize_renders_both_variants_and_the_gpu_switch_only_touches_the_workers()
                 "{}: GPU in the CPU variant",
                 name_of(doc)
             );
+            assert_eq!(env_value(c, "MDD_DEVICE"), None, "{}", name_of(doc));
         }
     }
     // The generated ConfigMap carries the example job, and the workloads refer to the generated names.
@@ -382,9 +383,11 @@ fn kustomize_renders_both_variants_and_the_gpu_switch_only_touches_the_workers()
                 name_of(doc)
             );
             assert!(!seq_of(&pod["tolerations"], "tolerations").is_empty());
+            // The worker's --device comes from MDD_DEVICE (clap `env`); an explicit flag would override it.
             let args = strings(&c["args"], "args");
+            assert_eq!(flag_value(&args, "--device"), None, "{}", name_of(doc));
             assert_eq!(
-                flag_value(&args, "--device"),
+                env_value(c, "MDD_DEVICE"),
                 Some("cuda"),
                 "{}: the GPU worker trains on the GPU",
                 name_of(doc)
@@ -438,5 +441,25 @@ fn manifests_pass_the_kubernetes_schemas_strictly() {
         report.matches(" passed for resource ").count(),
         objects,
         "{report}"
+    );
+}
+
+/// The GPU overlay sets MDD_DEVICE; the worker reads it as its `--device` (a name no flag gave reaches the
+/// device parser, which refuses it by name before the worker dials the coordinator).
+#[test]
+fn the_worker_takes_its_device_from_mdd_device() {
+    let worker = mdd_e2e::binary("worker").expect("the worker binary");
+    let out = std::process::Command::new(&worker)
+        .args(["--branch", "sup", "--coordinator", "http://127.0.0.1:9"])
+        .env("MDD_DEVICE", "tpu:3")
+        .env("MDD_TOKEN", mdd_e2e::TEST_TOKEN)
+        .env_remove("MDD_TOKEN_FILE")
+        .output()
+        .expect("running the worker");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("\"tpu:3\"") && stderr.contains("expected cpu, cuda or cuda:N"),
+        "{stderr}"
     );
 }

@@ -20,10 +20,9 @@
     - key: nvidia.com/gpu
       operator: Exists
       effect: NoSchedule
-# The worker trains on the CPU unless told otherwise.
+# The worker trains on the CPU unless told otherwise: MDD_DEVICE is its --device.
 - op: add
-  path: /spec/template/spec/containers/0/args/-
-  value: --device
-- op: add
-  path: /spec/template/spec/containers/0/args/-
-  value: cuda
+  path: /spec/template/spec/containers/0/env/-
+  value:
+    name: MDD_DEVICE
+    value: cuda

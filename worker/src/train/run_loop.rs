@@ -47,7 +47,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Where the trainer runs: `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
-    #[arg(long, default_value = "cpu")]
+    #[arg(long, env = "MDD_DEVICE", default_value = "cpu")]
     pub device: String,
     /// Serve /healthz and /readyz on this address (off unless given).
     #[arg(long)]
