@@ -91,6 +91,7 @@
     chartIn('timing', 'timing-charts', 'lr', 'learning rate').setSeries(seriesOf(pts, (m) => m.lr));
     chartIn('timing', 'timing-charts', 'step', 'step time (s)').setSeries(seriesOf(pts, (m) => m.step_ms / 1000));
     chartIn('timing', 'timing-charts', 'exchange', 'exchange wait (s)').setSeries(seriesOf(pts, (m) => m.exchange_ms / 1000));
+    chartIn('timing', 'timing-charts', 'data', 'data wait (s)').setSeries(seriesOf(pts, (m) => (m.data_wait_ms || 0) / 1000));
     probe.metricPoints = state.metrics.size;
     probe.pointsByBranch = Object.fromEntries(Object.entries(pts).map(([b, v]) => [b, v.length]));
     document.body.dataset.metricPoints = String(state.metrics.size);

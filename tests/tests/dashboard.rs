@@ -205,6 +205,7 @@ fn check_metrics_while_running(cluster: &Cluster, id: &str) {
             "mdd_job_learning_rate",
             "mdd_job_step_seconds",
             "mdd_job_exchange_wait_seconds",
+            "mdd_job_data_wait_seconds",
         ] {
             assert_eq!(
                 values(&s, name, &[("job", id), ("branch", b)]).len(),
@@ -477,6 +478,7 @@ fn watch_the_job_page(b: &mut mdd_e2e::cdp::Browser, cluster: &Cluster, dir: &Pa
         ("loss:L_smooth", &["unsup"][..]),
         ("timing:step", &[][..]),
         ("timing:exchange", &[][..]),
+        ("timing:data", &[][..]),
         ("timing:lr", &[][..]),
         ("val:abs_rel", &[][..]),
     ] {

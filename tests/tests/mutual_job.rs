@@ -50,6 +50,15 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
                 .all(|m| m.exchange_ms > 0.0),
             "{b}: a step without an exchange"
         );
+        // Every reported step says how long it waited for its batch.
+        assert!(
+            history
+                .metrics
+                .iter()
+                .filter(|m| branch_field(m.branch, "branch").unwrap() == b)
+                .all(|m| m.data_wait_ms.is_finite() && m.data_wait_ms > 0.0),
+            "{b}: a step without its data wait"
+        );
     }
 
     // Validation (and test) metrics were reported for both branches.

@@ -140,7 +140,8 @@ pub fn render(core: &Coordinator, progress: &ProgressTracker) -> Result<String, 
 /// A gauge family of one scalar of a metric point: (name, help, the value).
 type Scalar = (&'static str, &'static str, fn(&MetricRecord) -> f64);
 
-/// The newest reported point of each (job, branch): every loss term, learning rate, step time, exchange wait.
+/// The newest reported point of each (job, branch): every loss term, learning rate, step time, exchange wait,
+/// data wait.
 fn write_latest_points(e: &mut Exposition, progress: &ProgressTracker) {
     let latest = progress.all_latest();
     e.family(
@@ -161,7 +162,7 @@ fn write_latest_points(e: &mut Exposition, progress: &ProgressTracker) {
             );
         }
     }
-    let scalars: [Scalar; 3] = [
+    let scalars: [Scalar; 4] = [
         (
             "mdd_job_learning_rate",
             "Latest learning rate of a job's branch.",
@@ -176,6 +177,11 @@ fn write_latest_points(e: &mut Exposition, progress: &ProgressTracker) {
             "mdd_job_exchange_wait_seconds",
             "Time the latest reported step of a job's branch waited for its peer's predictions.",
             |m| m.exchange_ms / 1e3,
+        ),
+        (
+            "mdd_job_data_wait_seconds",
+            "Time the latest reported step of a job's branch waited for its training batch.",
+            |m| m.data_wait_ms / 1e3,
         ),
     ];
     for (name, help, get) in scalars {
@@ -268,6 +274,7 @@ mod tests {
                 lr: 1e-4,
                 step_ms: 250.0,
                 exchange_ms: 20.0,
+                data_wait_ms: 7.5,
                 non_finite: false,
             },
             None,
@@ -348,6 +355,10 @@ mod tests {
         assert_eq!(
             find("mdd_job_exchange_wait_seconds", &[("branch", "sup")]),
             vec![0.02]
+        );
+        assert_eq!(
+            find("mdd_job_data_wait_seconds", &[("branch", "sup")]),
+            vec![0.0075]
         );
         assert_eq!(
             find("mdd_job_learning_rate", &[("branch", "sup")]),

@@ -100,6 +100,7 @@ mod tests {
             lr: 1e-4,
             step_ms: 100.0,
             exchange_ms: 5.0,
+            data_wait_ms: 2.0,
             non_finite: false,
             at_ms,
         }

@@ -68,6 +68,7 @@ impl From<&MetricRecord> for pb::MetricPoint {
             lr: m.lr,
             step_ms: m.step_ms,
             exchange_ms: m.exchange_ms,
+            data_wait_ms: m.data_wait_ms,
             non_finite: m.non_finite,
             at_unix_ms: m.at_ms,
         }
@@ -221,6 +222,7 @@ impl From<pb::MetricPoint> for StepMetrics {
             lr: p.lr,
             step_ms: p.step_ms,
             exchange_ms: p.exchange_ms,
+            data_wait_ms: p.data_wait_ms,
             non_finite: p.non_finite,
         }
     }

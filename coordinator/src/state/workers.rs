@@ -52,6 +52,7 @@ pub struct StepMetrics {
     pub lr: f64,
     pub step_ms: f64,
     pub exchange_ms: f64,
+    pub data_wait_ms: f64,
     pub non_finite: bool,
 }
 
@@ -226,6 +227,7 @@ impl Coordinator {
             lr: m.lr,
             step_ms: m.step_ms,
             exchange_ms: m.exchange_ms,
+            data_wait_ms: m.data_wait_ms,
             non_finite: m.non_finite,
             at_ms: now_ms(),
         };
@@ -433,6 +435,7 @@ mod tests {
             lr: 1e-4,
             step_ms: 1.0,
             exchange_ms: 0.0,
+            data_wait_ms: 0.0,
             non_finite: false,
         };
         assert!(matches!(

@@ -174,6 +174,9 @@ pub struct MetricRecord {
     pub lr: f64,
     pub step_ms: f64,
     pub exchange_ms: f64,
+    /// Time the step waited for its batch (absent in records stored before it was reported).
+    #[serde(default)]
+    pub data_wait_ms: f64,
     pub non_finite: bool,
     pub at_ms: i64,
 }

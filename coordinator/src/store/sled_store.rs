@@ -284,6 +284,7 @@ mod tests {
             lr: 1e-4,
             step_ms: 1.0,
             exchange_ms: 0.5,
+            data_wait_ms: 0.25,
             non_finite: false,
             at_ms: 0,
         }

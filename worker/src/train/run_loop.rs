@@ -12,7 +12,8 @@ use candle_core::Device;
 use mdd_api::auth::{Token, TOKEN_ENV, TOKEN_FILE_ENV};
 use mdd_api::conversions::eval_metrics;
 use mdd_api::pb;
-use mdd_common::data::{batch_indices, Dataset};
+use mdd_common::data::prefetch::{load_batch, Prefetcher};
+use mdd_common::data::Dataset;
 use mdd_common::job::open_job_data;
 use mdd_common::peer::Peer;
 use mdd_common::spec::{Branch, JobKind, JobSpec};
@@ -21,7 +22,7 @@ use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio::runtime::Handle;
 use tokio::sync::watch;
 use tonic::Code;
@@ -49,6 +50,10 @@ pub struct TrainArgs {
     /// Where the trainer runs: `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
     #[arg(long, env = "MDD_DEVICE", default_value = "cpu")]
     pub device: String,
+    /// Training batches loaded ahead on a prefetch thread (each one's samples in parallel); 0 loads every
+    /// batch on the training thread, one sample after another.
+    #[arg(long, env = "MDD_PREFETCH", default_value_t = mdd_common::data::prefetch::DEFAULT_PREFETCH_DEPTH)]
+    pub prefetch: usize,
     /// Serve /healthz and /readyz on this address (off unless given).
     #[arg(long)]
     pub health_addr: Option<SocketAddr>,
@@ -154,7 +159,7 @@ async fn job_loop(args: TrainArgs, branch: Branch, handle: Handle) -> anyhow::Re
                 }
                 Ok(r) => match r.action {
                     Some(Action::Assign(a)) if current.is_none() => {
-                        current = Some(start(&client, &handle, branch, &device, a)?);
+                        current = Some(start(&client, &handle, branch, &device, args.prefetch, a)?);
                     }
                     Some(Action::Assign(a)) => {
                         tracing::warn!(assignment = %a.assignment_id, "assigned while still busy; ignored");
@@ -202,6 +207,7 @@ fn start(
     handle: &Handle,
     branch: Branch,
     device: &Device,
+    prefetch: usize,
     a: pb::Assignment,
 ) -> anyhow::Result<Running> {
     tracing::info!(assignment = %a.assignment_id, job = %a.job_id, start_step = a.start_step, checkpoint = %a.checkpoint_id, "assignment received");
@@ -212,6 +218,7 @@ fn start(
         runtime: handle.clone(),
         branch,
         device: device.clone(),
+        prefetch,
         stop: Stop {
             cancel: cancel_rx,
             aborted: Arc::default(),
@@ -241,6 +248,8 @@ struct Assignment {
     runtime: Handle,
     branch: Branch,
     device: Device,
+    /// Batches loaded ahead (0: none, the training thread loads them).
+    prefetch: usize,
     stop: Stop,
     step: Arc<AtomicU64>,
     assignment_id: String,
@@ -312,6 +321,7 @@ impl Assignment {
         let spec = JobSpec::from_toml(&self.spec_toml).context("the assignment's job spec")?;
         let s = &spec.schedule;
         let data = open_job_data(&spec, self.branch).context("opening the job's data")?;
+        let train: Arc<dyn Dataset> = Arc::from(data.train);
         let mut trainer =
             BranchTrainer::new(&spec, self.branch, &self.device).context("building the trainer")?;
         if !self.checkpoint_id.is_empty() {
@@ -345,15 +355,41 @@ impl Assignment {
         if self.start_step == 0 && s.eval_every > 0 && s.steps > 0 {
             self.evaluate(&trainer, &*data.val, spec.dataset.val_limit, "val", 0)?;
         }
+        let mut prefetcher = (self.prefetch > 0)
+            .then(|| {
+                Prefetcher::spawn(
+                    train.clone(),
+                    spec.seed,
+                    s.batch_size,
+                    self.start_step..s.steps,
+                    self.prefetch,
+                )
+            })
+            .transpose()
+            .context("starting the prefetch thread")?;
         for step in self.start_step..s.steps {
             if self.cancelled() {
                 return Ok(Outcome::Cancelled);
             }
-            let samples = batch_indices(spec.seed, step, data.train.len(), s.batch_size)
-                .into_iter()
-                .map(|i| data.train.get(i))
-                .collect::<Result<Vec<_>, _>>()
-                .with_context(|| format!("loading the batch of step {step}"))?;
+            // The time this step waits for its batch: all of the loading without a prefetcher.
+            let wait = Instant::now();
+            let samples = match prefetcher.as_mut() {
+                Some(p) => {
+                    let batch = p
+                        .next()
+                        .context("the prefetcher ended early")?
+                        .with_context(|| format!("loading the batch of step {step}"))?;
+                    anyhow::ensure!(
+                        batch.step == step,
+                        "prefetched step {} for {step}",
+                        batch.step
+                    );
+                    batch.samples
+                }
+                None => load_batch(&*train, spec.seed, step, s.batch_size)
+                    .with_context(|| format!("loading the batch of step {step}"))?,
+            };
+            let data_wait_ms = wait.elapsed().as_secs_f64() * 1e3;
             let report = trainer
                 .step(step, samples, peer.as_mut().map(|p| p as &mut dyn Peer))
                 .with_context(|| format!("training step {step}"))?;
@@ -374,6 +410,7 @@ impl Assignment {
                     lr: report.lr,
                     step_ms: report.step_ms,
                     exchange_ms: report.exchange_ms,
+                    data_wait_ms,
                     non_finite: report.non_finite,
                     at_unix_ms: 0,
                 };
