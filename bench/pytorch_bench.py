@@ -17,7 +17,7 @@ The Rust step also runs its augmentation and batch assembly (a few ms); this one
 
     pip install torch            # CPU wheels also from the PyTorch index; not needed by CI
     python3 bench/pytorch_bench.py --threads 2 [--only full|full-b1|small|default|sampler] [--iters N]
-    python3 bench/pytorch_bench.py --device cuda
+    python3 bench/pytorch_bench.py --device cuda --only full --batch 12    # beside worker bench --device cuda
 """
 import argparse
 import math
@@ -307,17 +307,21 @@ def main():
     p.add_argument("--iters", type=int, default=3)
     p.add_argument("--only", default="all")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--batch", type=int, default=None, help="batch size instead of the configurations' own")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     dev = torch.device(a.device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        p.error(f"--device {a.device}: this PyTorch ({torch.__version__}) sees no CUDA device")
     where = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"{torch.get_num_threads()} threads"
     print(f"# mdd bench (pytorch {torch.__version__}, {where})")
     print(f"{'measurement':<34} {'median ms':>10}")
     for name, w, h, b, ew, dw in CONFIGS:
         if a.only not in ("all", name):
             continue
+        b = a.batch or b
         label = f"{w}x{h} b{b} e{ew:g} d{dw:g}"
         data = Data(b, h, w, dev)
         net = DepthNet(ew, dw).to(dev)

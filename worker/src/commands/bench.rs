@@ -11,13 +11,18 @@ use mdd_common::ops::sample_bilinear;
 use mdd_common::spec::{Branch, JobSpec};
 use mdd_common::train::BranchTrainer;
 
+mod check;
+mod loader;
+
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
     /// Timed repetitions per measurement (after one warm-up); the median is printed.
     #[arg(long, default_value_t = 3)]
     pub iters: usize,
     /// Which configurations: `all`, `full` (640x192 b4), `full-b1`, `small` (192x64 b4), `default` (the
-    /// embedded default job's 128x64 b2), `sampler`.
+    /// embedded default job's 128x64 b2), `sampler`; or, with `--data`, `loader` (samples per second of the
+    /// KITTI loader, serial and prefetched) and `loader-step` (training steps fed by the prefetcher: the time
+    /// each waits for its batch).
     #[arg(long, default_value = "all")]
     pub only: String,
     /// `cpu`, or `cuda` / `cuda:N` in a build with `--features cuda`.
@@ -29,6 +34,20 @@ pub struct BenchArgs {
     /// Batch size instead of the configurations' own (e.g. `--only full --batch 12`, the paper's batch).
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=64))]
     pub batch: Option<u16>,
+    /// `--only loader` / `loader-step`: a KITTI tree (e.g. written by `worker synth`) whose training list is
+    /// loaded at 640x192.
+    #[arg(long)]
+    pub data: Option<std::path::PathBuf>,
+    /// `--only loader` / `loader-step`: training steps loaded (their batches, `--batch`, default 12).
+    #[arg(long, default_value_t = 6)]
+    pub loader_steps: u64,
+    /// Compare every custom op and two training steps of each branch on `--device` with the CPU (relative
+    /// tolerances in the table), instead of timing.
+    #[arg(long)]
+    pub check: bool,
+    /// `--only loader` / `loader-step`: batches the prefetcher keeps ready.
+    #[arg(long, default_value_t = mdd_common::data::prefetch::DEFAULT_PREFETCH_DEPTH)]
+    pub prefetch: usize,
 }
 
 #[derive(Clone, Copy)]
@@ -117,6 +136,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         anyhow::bail!("--branch must be both, sup or unsup, not {:?}", args.branch);
     }
     let dev = crate::device::open_device(&args.device)?;
+    if args.check {
+        return check::run(&dev, &args.device);
+    }
+    if args.only == "loader" || args.only == "loader-step" {
+        return loader::run(args, &dev);
+    }
     let place = if dev.is_cpu() {
         format!("{} threads", candle_core::utils::get_num_threads())
     } else {
