@@ -49,6 +49,7 @@ fn point(step: u64) -> pb::MetricPoint {
         lr: 1e-4,
         step_ms: 1.0,
         exchange_ms: 0.0,
+        data_wait_ms: 0.0,
         non_finite: false,
         at_unix_ms: 0,
     }

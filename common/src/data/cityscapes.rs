@@ -25,7 +25,7 @@ use super::error::DataError;
 use super::excerpt::excerpt;
 use super::image::{DepthMap, Image, Rgb8};
 use super::image_io::{read_rgb, MAX_REASON_CHARS};
-use super::resize::resize_image;
+use super::resize::resize_rgb8;
 use super::sample::{Dataset, FrameId, Sample, Side};
 use super::skip_report::SkipReport;
 
@@ -362,11 +362,7 @@ impl CityscapesDataset {
             });
         }
         let cropped = crop_top(rgb, kept_rows(native.1));
-        Ok(resize_image(
-            &cropped.to_image(),
-            self.cfg.width,
-            self.cfg.height,
-        ))
+        Ok(resize_rgb8(&cropped, self.cfg.width, self.cfg.height).to_image())
     }
 }
 
@@ -388,7 +384,7 @@ impl Dataset for CityscapesDataset {
         let mut frames = std::collections::BTreeMap::new();
         frames.insert(
             FrameId::Cur,
-            resize_image(&cropped.to_image(), self.cfg.width, self.cfg.height),
+            resize_rgb8(&cropped, self.cfg.width, self.cfg.height).to_image(),
         );
         if self.cfg.frames_to_load().contains(&FrameId::Stereo) {
             frames.insert(FrameId::Stereo, self.view(&self.layout.right(f), native)?);
