@@ -214,6 +214,7 @@ fn same_arguments_give_byte_identical_files() {
         seed: 3,
         lidar_azimuth_step_deg: 0.5,
         test_drives: 1,
+        ..SyntheticConfig::default()
     };
     let a = all_files(write(&cfg).path());
     let b = all_files(write(&cfg).path());
@@ -242,6 +243,7 @@ fn missing_and_corrupt_files_are_reported_with_their_paths() {
         seed: 1,
         lidar_azimuth_step_deg: 0.5,
         test_drives: 1,
+        ..SyntheticConfig::default()
     };
     let dir = write(&cfg);
     let root = dir.path();
@@ -309,6 +311,7 @@ fn jpeg_images_load_and_missing_masks_are_optional() {
         seed: 2,
         lidar_azimuth_step_deg: 0.5,
         test_drives: 1,
+        ..SyntheticConfig::default()
     };
     let dir = write(&cfg);
     let root = dir.path();

@@ -31,4 +31,5 @@ pub mod tags {
     pub const SCENE: u64 = 0x5343_454e; // "SCEN"
     pub const LIDAR: u64 = 0x4c49_4441; // "LIDA"
     pub const SPLIT: u64 = 0x5350_4c54; // "SPLT"
+    pub const SENSOR: u64 = 0x5345_4e53; // "SENS"
 }

@@ -37,6 +37,19 @@ pub struct SynthArgs {
     /// With three or more drives: how many of the last drives are the test list.
     #[arg(long, default_value_t = 1)]
     pub test_drives: usize,
+    /// Keep every n-th of the LiDAR's 64 lasers (1 = all).
+    #[arg(long, default_value_t = 1)]
+    pub lidar_beam_stride: usize,
+    /// Annotated depth from the scans of frames f − k ..= f + k, cleaned against the rendered depth
+    /// (0 = the dense depth wherever the LiDAR could have measured it).
+    #[arg(long, default_value_t = 0)]
+    pub annotated_window: usize,
+    /// Standard deviation of the cameras' per-pixel noise, in [0, 1] units.
+    #[arg(long, default_value_t = 0.0)]
+    pub sensor_noise: f64,
+    /// Standard deviation of each view's gain (every frame and camera its own draw).
+    #[arg(long, default_value_t = 0.0)]
+    pub exposure_jitter: f64,
 }
 
 pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
@@ -48,6 +61,10 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<()> {
         seed: args.seed,
         lidar_azimuth_step_deg: args.lidar_azimuth_step,
         test_drives: args.test_drives,
+        lidar_beam_stride: args.lidar_beam_stride,
+        annotated_window: args.annotated_window,
+        sensor_noise: args.sensor_noise,
+        exposure_jitter: args.exposure_jitter,
     };
     cfg.validate().context("invalid synth arguments")?;
     let total = (cfg.drives * cfg.frames_per_drive) as u64;

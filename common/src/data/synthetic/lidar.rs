@@ -45,6 +45,14 @@ impl Scanner {
         }
     }
 
+    /// The same scanner with every `stride`-th laser kept, from the top (a stride of 0 or 1 keeps all).
+    pub fn with_beam_stride(mut self, stride: usize) -> Self {
+        if stride > 1 {
+            self.elevations_deg = self.elevations_deg.into_iter().step_by(stride).collect();
+        }
+        self
+    }
+
     pub fn top_elevation_deg(&self) -> f64 {
         self.elevations_deg.iter().copied().fold(f64::MIN, f64::max)
     }

@@ -12,6 +12,7 @@ pub mod plan;
 pub mod render;
 pub mod rig;
 pub mod scene;
+pub mod sensor;
 pub mod shapes;
 pub mod texture;
 pub mod writer;
@@ -53,6 +54,27 @@ pub struct SyntheticConfig {
     /// Held-out test drives at the end (used when there are at least `test_drives + 2` drives).
     #[serde(default = "default_test_drives")]
     pub test_drives: usize,
+    /// Keep every n-th laser of the 64, from the top (1 = all 64). With a coarser azimuth step it
+    /// thins the scan to a given density of points per pixel at a lower image resolution.
+    #[serde(default = "default_beam_stride")]
+    pub lidar_beam_stride: usize,
+    /// The annotated depth: 0 = the dense depth wherever the LiDAR could have measured it (the limit
+    /// of accumulating many scans); k > 0 = the scans of frames f − k ..= f + k accumulated into frame
+    /// f and cleaned against the rendered depth, as the depth benchmark's maps are made (k = 5 there).
+    #[serde(default)]
+    pub annotated_window: usize,
+    /// Standard deviation of the per-pixel Gaussian sensor noise added to every colour channel, in
+    /// [0, 1] units (0 = the clean render).
+    #[serde(default)]
+    pub sensor_noise: f64,
+    /// Standard deviation of a per-view gain (each camera of each frame its own draw), on top of the
+    /// drive's slow exposure wobble (0 = both cameras and every frame share the drive's exposure).
+    #[serde(default)]
+    pub exposure_jitter: f64,
+}
+
+fn default_beam_stride() -> usize {
+    1
 }
 
 fn default_test_drives() -> usize {
@@ -70,6 +92,10 @@ impl Default for SyntheticConfig {
             seed: 0,
             lidar_azimuth_step_deg: default_azimuth_step(),
             test_drives: default_test_drives(),
+            lidar_beam_stride: default_beam_stride(),
+            annotated_window: 0,
+            sensor_noise: 0.0,
+            exposure_jitter: 0.0,
         }
     }
 }
@@ -106,6 +132,28 @@ impl SyntheticConfig {
                 self.lidar_azimuth_step_deg
             )));
         }
+        if !(1..=16).contains(&self.lidar_beam_stride) {
+            return Err(DataError::Config(format!(
+                "lidar_beam_stride {} must be within 1..=16",
+                self.lidar_beam_stride
+            )));
+        }
+        if self.annotated_window > 10 {
+            return Err(DataError::Config(format!(
+                "annotated_window {} must be at most 10 frames",
+                self.annotated_window
+            )));
+        }
+        for (name, v, max) in [
+            ("sensor_noise", self.sensor_noise, 0.2),
+            ("exposure_jitter", self.exposure_jitter, 0.3),
+        ] {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(DataError::Config(format!(
+                    "{name} {v} must be within [0, {max}]"
+                )));
+            }
+        }
         Ok(())
     }
 
@@ -114,7 +162,7 @@ impl SyntheticConfig {
     }
 
     pub fn scanner(&self) -> Scanner {
-        Scanner::hdl64e(self.lidar_azimuth_step_deg)
+        Scanner::hdl64e(self.lidar_azimuth_step_deg).with_beam_stride(self.lidar_beam_stride)
     }
 
     /// The split's lines (see [`plan`]).
@@ -190,7 +238,7 @@ impl SyntheticDataset {
             .collect();
         let rendered = parallel_map(jobs.len(), |i| {
             let (d, f) = jobs[i];
-            let data = render_frame(&scenes[&d], &rig, &scanner, cfg.seed, d, f, true);
+            let data = render_frame(&cfg, &scenes[&d], &rig, &scanner, d, f, true);
             MemFrame::keep(data, &calib, keep_dense, keep_annotated, &velodyne_sizes)
         });
         let frames = jobs.into_iter().zip(rendered).collect();

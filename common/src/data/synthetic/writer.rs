@@ -157,7 +157,7 @@ pub fn write_dataset(
     let results = parallel_map(total, |job| -> Result<(usize, u64), DataError> {
         let (d, f) = (job / cfg.frames_per_drive, job % cfg.frames_per_drive);
         let folder = drive_folder(d);
-        let data = render_frame(&scenes[d], &rig, &scanner, cfg.seed, d, f, false);
+        let data = render_frame(cfg, &scenes[d], &rig, &scanner, d, f, false);
         let mut written = Vec::new();
         for (i, side) in [Side::Left, Side::Right].into_iter().enumerate() {
             let view = &data.views[i];
