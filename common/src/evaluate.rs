@@ -22,7 +22,7 @@ use crate::metrics::{
     MetricsError, UncertaintyMetrics, UncertaintyMetricsMean,
 };
 use crate::model::DepthNet;
-use crate::spec::{Branch, DataSource, JobKind, JobSpec, UnsupMode};
+use crate::spec::{Branch, EvalProtocol, JobKind, JobSpec, UnsupMode};
 use crate::train::Role;
 
 /// What can go wrong evaluating a network over a dataset.
@@ -258,12 +258,15 @@ pub struct EvalReport {
     pub median_scaling: bool,
 }
 
-/// How a branch's depth is evaluated: metric (no scaling) unless it was trained on monocular video alone
-/// without LiDAR, which leaves its scale free (Monodepth2's median scaling then applies).
+/// How a branch's depth is evaluated. The mask follows `eval.protocol`: `kitti` is the Eigen split's (Garg
+/// crop, 1e-3 < gt < 80 m, on the velodyne ground truth that [`crate::job::eval_gt_source`] picks), `dense`
+/// Monodepth2's rule for any other split (every gt > 0). The depth is metric (no scaling) unless the branch
+/// was trained on monocular video alone without LiDAR, which leaves its scale free (Monodepth2's per-image
+/// median scaling then applies).
 pub fn eval_options_for(spec: &JobSpec, branch: Branch) -> EvalOptions {
-    let split = match spec.dataset.source {
-        DataSource::Synthetic => EvalSplit::Other,
-        DataSource::Kitti => EvalSplit::Eigen,
+    let split = match spec.eval.protocol {
+        EvalProtocol::Kitti => EvalSplit::Eigen,
+        EvalProtocol::Dense => EvalSplit::Other,
     };
     let role = Role::of(spec.kind, branch);
     let scale_free =

@@ -4,7 +4,7 @@ use crate::data::{
     DataConfig, DataError, Dataset, GtSource, KittiDataset, SparseSource, Split, SyntheticConfig,
     SyntheticDataset,
 };
-use crate::spec::{Branch, DataSource, JobSpec, SparseKind};
+use crate::spec::{Branch, DataSource, EvalProtocol, JobSpec, SparseKind};
 use crate::train::{frames_for, Role};
 
 pub struct JobData {
@@ -20,11 +20,15 @@ pub fn synthetic_config(spec: &JobSpec) -> SyntheticConfig {
     SyntheticConfig {
         drives: d.drives,
         frames_per_drive: d.frames_per_drive,
-        width: d.width,
-        height: d.height,
+        width: d.width * d.native_scale,
+        height: d.height * d.native_scale,
         seed: d.data_seed,
+        lidar_azimuth_step_deg: d.lidar_azimuth_step,
         test_drives: d.test_drives,
-        ..SyntheticConfig::default()
+        lidar_beam_stride: d.lidar_beam_stride,
+        annotated_window: d.annotated_window,
+        sensor_noise: d.sensor_noise,
+        exposure_jitter: d.exposure_jitter,
     }
 }
 
@@ -45,12 +49,23 @@ pub fn train_data_config(spec: &JobSpec, branch: Branch) -> DataConfig {
     c
 }
 
+/// The evaluation's ground truth: for synthetic data the velodyne scan projected at the native resolution
+/// (`eval.protocol = "kitti"`, as KITTI's Eigen split is scored) or the dense rendered depth (`"dense"`); for
+/// KITTI whatever the tree has (annotated depth, else the velodyne scans).
+pub fn eval_gt_source(spec: &JobSpec) -> GtSource {
+    match (spec.dataset.source, spec.eval.protocol) {
+        (DataSource::Synthetic, EvalProtocol::Kitti) => GtSource::Velodyne,
+        (DataSource::Synthetic, EvalProtocol::Dense) => GtSource::Dense,
+        (DataSource::Kitti, _) => GtSource::Auto,
+    }
+}
+
 /// Evaluation lists: the current frame and the ground truth at its native resolution.
 pub fn eval_data_config(spec: &JobSpec) -> DataConfig {
     let mut c = DataConfig::new(spec.dataset.width, spec.dataset.height);
     c.frames = vec![crate::data::FrameId::Cur];
     c.sparse_source = SparseSource::None;
-    c.gt_source = GtSource::Auto;
+    c.gt_source = eval_gt_source(spec);
     c.image_ext = Some(spec.dataset.ext.clone());
     c
 }

@@ -38,6 +38,23 @@ pub struct DatasetSpec {
     pub ext: String,
     /// Validation images evaluated at each evaluation (0 = all).
     pub val_limit: usize,
+    /// Synthetic: the scenes are rendered at `native_scale` × the training size and the images resized
+    /// down to it, as KITTI's 1242×375 frames are to 640×192; the evaluation's ground truth stays at the
+    /// native size.
+    pub native_scale: usize,
+    /// Synthetic: keep every n-th of the LiDAR's 64 lasers (1 = all).
+    pub lidar_beam_stride: usize,
+    /// Synthetic: the LiDAR's azimuth step in degrees (0.17 = the HDL-64E at 10 Hz, as in KITTI).
+    pub lidar_azimuth_step: f64,
+    /// Synthetic: the annotated depth (`sparse = "annotated"`): 0 = the dense depth wherever the LiDAR
+    /// could have measured it; k > 0 = the scans of the frames f − k ..= f + k accumulated and cleaned
+    /// against the rendered depth, as the depth benchmark's maps are (k = 5 there).
+    pub annotated_window: usize,
+    /// Synthetic: standard deviation of the cameras' per-pixel noise, in [0, 1] units (0 = clean renders).
+    pub sensor_noise: f64,
+    /// Synthetic: standard deviation of each view's gain (every frame and each of the two cameras its own
+    /// draw; 0 = one exposure per frame for both cameras).
+    pub exposure_jitter: f64,
 }
 
 impl Default for DatasetSpec {
@@ -58,6 +75,12 @@ impl Default for DatasetSpec {
             sparse: SparseKind::Velodyne,
             ext: "png".into(),
             val_limit: 0,
+            native_scale: 1,
+            lidar_beam_stride: 1,
+            lidar_azimuth_step: 0.17,
+            annotated_window: 0,
+            sensor_noise: 0.0,
+            exposure_jitter: 0.0,
         }
     }
 }
@@ -126,6 +149,45 @@ impl DatasetSpec {
                 "dataset.frames_per_drive",
                 "must be between 5 and 100000",
             ));
+        }
+        if !(1..=4).contains(&self.native_scale) {
+            return Err(SpecError::new(
+                "dataset.native_scale",
+                format!("{}: must be 1, 2, 3 or 4", self.native_scale),
+            ));
+        }
+        if !(1..=16).contains(&self.lidar_beam_stride) {
+            return Err(SpecError::new(
+                "dataset.lidar_beam_stride",
+                format!("{}: must be between 1 and 16", self.lidar_beam_stride),
+            ));
+        }
+        if !(self.lidar_azimuth_step.is_finite() && (0.01..=5.0).contains(&self.lidar_azimuth_step))
+        {
+            return Err(SpecError::new(
+                "dataset.lidar_azimuth_step",
+                format!(
+                    "{}: must be within [0.01, 5] degrees",
+                    self.lidar_azimuth_step
+                ),
+            ));
+        }
+        if self.annotated_window > 10 {
+            return Err(SpecError::new(
+                "dataset.annotated_window",
+                format!("{}: must be at most 10 frames", self.annotated_window),
+            ));
+        }
+        for (field, v, max) in [
+            ("dataset.sensor_noise", self.sensor_noise, 0.2),
+            ("dataset.exposure_jitter", self.exposure_jitter, 0.3),
+        ] {
+            if !(v.is_finite() && (0.0..=max).contains(&v)) {
+                return Err(SpecError::new(
+                    field,
+                    format!("{v}: must be within [0, {max}]"),
+                ));
+            }
         }
         Ok(())
     }

@@ -6,6 +6,7 @@
 
 mod branch;
 mod dataset;
+mod eval;
 mod loss;
 mod model;
 mod paths;
@@ -16,6 +17,7 @@ use std::path::PathBuf;
 
 pub use branch::{AugmentSpec, BranchSpec};
 pub use dataset::{DataSource, DatasetSpec, SparseKind};
+pub use eval::{EvalProtocol, EvalSpec};
 pub use loss::{DistillVariant, LossSpec, UnsupMode};
 pub use model::{EncoderSpec, ModelSpec};
 pub use schedule::ScheduleSpec;
@@ -119,6 +121,8 @@ pub struct JobSpec {
     pub dataset: DatasetSpec,
     pub model: ModelSpec,
     pub schedule: ScheduleSpec,
+    /// How the validation and test lists are scored.
+    pub eval: EvalSpec,
     pub loss: LossSpec,
     /// The supervised branch: the only one with the instance-aware noise on by default.
     pub sup: BranchSpec,
@@ -138,6 +142,7 @@ impl Default for JobSpec {
             dataset: DatasetSpec::default(),
             model: ModelSpec::default(),
             schedule: ScheduleSpec::default(),
+            eval: EvalSpec::default(),
             loss: LossSpec::default(),
             // The paper's instance-aware photometric noise goes to the supervised branch: its loss never looks
             // at the image, so noise on the background costs it nothing but context, which is what the
@@ -217,6 +222,7 @@ impl JobSpec {
         self.dataset.validate(data_roots)?;
         self.model.validate(data_roots)?;
         self.schedule.validate()?;
+        self.eval.validate(self.dataset.source)?;
         self.loss.validate()?;
         self.sup.validate(Branch::Sup)?;
         self.unsup.validate(Branch::Unsup)?;

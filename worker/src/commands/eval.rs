@@ -2,9 +2,9 @@
 //!
 //! * `--checkpoint CKPT --data DIR --split val|test`: runs a branch checkpoint over a split of a KITTI-layout
 //!   tree (`DIR/splits/<name>/<split>_files.txt`, as `worker synth` writes it) and also reports AUSE/AURG of the
-//!   predicted σ, with the protocol the trainer validates with (`eval_options_for`: metric depth, median
-//!   scaling only for a model trained on monocular video alone) unless `--median-scaling`, `--scale F` or
-//!   `--eval-split` say otherwise.
+//!   predicted σ, with the protocol the trainer validates with (`eval.protocol` of the checkpoint's job, or
+//!   `--protocol`: the ground truth and mask; `eval_options_for`: metric depth, median scaling only for a model
+//!   trained on monocular video alone) unless `--median-scaling`, `--scale F` or `--eval-split` say otherwise.
 //! * `--pred PRED.npy --gt gt_depths.npz`: Monodepth2's `evaluate_depth.py --ext_disp_to_eval` on saved
 //!   disparities, with its defaults (median scaling on; `--eval-stereo` for ×5.4 without it).
 //!
@@ -15,13 +15,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use indicatif::{ProgressBar, ProgressStyle};
-use mdd_common::data::{DataConfig, FrameId, GtSource, KittiDataset, SparseSource};
+use mdd_common::data::{DataConfig, FrameId, KittiDataset, SparseSource};
 use mdd_common::evaluate::{eval_options_for, evaluate_model_with_progress, EvalSummary};
 use mdd_common::evaluate_saved::evaluate_saved_files;
+use mdd_common::job::eval_gt_source;
 use mdd_common::metrics::protocol::RatioStats;
 use mdd_common::metrics::{BatchEval, DepthMetrics, EvalOptions, EvalSplit, UncertaintyMetrics};
 use mdd_common::predict::LoadedModel;
-use mdd_common::spec::{Branch, JobSpec};
+use mdd_common::spec::{Branch, EvalProtocol, JobSpec};
 use serde::Serialize;
 
 /// The evaluation mask (Monodepth2's `--eval_split`).
@@ -42,6 +43,22 @@ impl From<EvalSplitArg> for EvalSplit {
             EvalSplitArg::Eigen => EvalSplit::Eigen,
             EvalSplitArg::EigenBenchmark => EvalSplit::EigenBenchmark,
             EvalSplitArg::Other => EvalSplit::Other,
+        }
+    }
+}
+
+/// The evaluation protocol of a synthetic checkpoint (`eval.protocol`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProtocolArg {
+    Kitti,
+    Dense,
+}
+
+impl From<ProtocolArg> for EvalProtocol {
+    fn from(a: ProtocolArg) -> Self {
+        match a {
+            ProtocolArg::Kitti => EvalProtocol::Kitti,
+            ProtocolArg::Dense => EvalProtocol::Dense,
         }
     }
 }
@@ -89,9 +106,13 @@ pub struct EvalArgs {
     #[arg(long, value_name = "gt_depths.npz", requires = "pred")]
     pub gt: Option<PathBuf>,
     /// The evaluation mask (default: eigen for saved predictions; for a checkpoint, what the trainer
-    /// validates with: eigen on KITTI, other on synthetic data).
+    /// validates with: its job's `eval.protocol`).
     #[arg(long, value_enum)]
     pub eval_split: Option<EvalSplitArg>,
+    /// For a checkpoint of synthetic data: score it under this protocol instead of its job's own
+    /// (`kitti`: the velodyne ground truth, eigen mask; `dense`: the rendered depth, gt > 0).
+    #[arg(long, value_enum, requires = "checkpoint")]
+    pub protocol: Option<ProtocolArg>,
     /// Stereo-trained predictions: ×5.4 and no median scaling (Monodepth2's --eval_stereo).
     #[arg(long, requires = "pred")]
     pub eval_stereo: bool,
@@ -312,14 +333,22 @@ fn run_checkpoint(args: &EvalArgs, ckpt: &Path, root: &Path) -> Result<()> {
     let bytes = std::fs::read(ckpt)
         .with_context(|| format!("{}: cannot read the checkpoint", ckpt.display()))?;
     let dev = Device::Cpu;
-    let model = LoadedModel::from_checkpoint(&bytes, &dev)
+    let mut model = LoadedModel::from_checkpoint(&bytes, &dev)
         .with_context(|| format!("{}: not a usable branch checkpoint", ckpt.display()))?;
+    if let Some(p) = args.protocol {
+        model.spec.eval.protocol = p.into();
+        model
+            .spec
+            .eval
+            .validate(model.spec.dataset.source)
+            .context("--protocol")?;
+    }
     let opts = checkpoint_options(args, &model.spec, model.branch)?;
     let split_file = find_split_file(root, args.split_name.as_deref(), args.split)?;
     let mut cfg = DataConfig::new(model.spec.dataset.width, model.spec.dataset.height);
     cfg.frames = vec![FrameId::Cur];
     cfg.sparse_source = SparseSource::None;
-    cfg.gt_source = GtSource::Auto;
+    cfg.gt_source = eval_gt_source(&model.spec);
     cfg.instances = false;
     let data = KittiDataset::open(root, &split_file, cfg)
         .with_context(|| format!("opening {} under {}", split_file.display(), root.display()))?;
