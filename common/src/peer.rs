@@ -5,8 +5,10 @@
 //! checks of an exchange (`check`) are shared with the wire's predictions of the API crate.
 
 mod check;
+mod signal;
 
 pub use check::{check_maps, Header, LayoutError, MapValues, PairMismatch};
+pub use signal::{check_signal, pack_signal, signal_bytes, unpack_signal};
 use std::sync::mpsc;
 use std::time::Duration;
 
@@ -23,6 +25,9 @@ pub struct Prediction {
     pub depth: Vec<f32>,
     /// log σ, same layout.
     pub log_sigma: Vec<f32>,
+    /// Where the branch had a depth signal of its own, one bit per pixel of the same layout, packed
+    /// ([`pack_signal`]); empty when the branch sends none.
+    pub signal: Vec<u8>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -51,11 +56,17 @@ impl Prediction {
 
     /// Check the layout and the values ([`check_maps`], the check the wire's predictions pass too).
     pub fn validate(&self) -> Result<(), PeerError> {
-        Ok(check_maps(
+        check_maps(
             &self.header(),
             self.depth.as_slice(),
             self.log_sigma.as_slice(),
-        )?)
+        )?;
+        Ok(check_signal(self.signal.len(), self.depth.len())?)
+    }
+
+    /// The signal mask unpacked, one flag per pixel; `None` when none was sent.
+    pub fn signal_flags(&self) -> Option<Vec<bool>> {
+        (!self.signal.is_empty()).then(|| unpack_signal(&self.signal, self.depth.len()))
     }
 
     /// The peer's predictions must describe the same samples at the same step and size as ours, and be
@@ -141,6 +152,7 @@ mod tests {
             width: 3,
             depth: vec![5.0; n],
             log_sigma: vec![0.0; n],
+            signal: Vec::new(),
         }
     }
 
@@ -177,6 +189,16 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("steps differ: peer 4, ours 3"), "{e}");
+        let mut mask = pred(3, &["x 1 l"]);
+        mask.signal = vec![0xff];
+        assert_eq!(mask.signal_flags(), Some(vec![true; 6]));
+        assert!(mask.check_matches(&ours).is_ok());
+        mask.signal.push(0);
+        let e = mask.check_matches(&ours).unwrap_err().to_string();
+        assert!(
+            e.contains("signal mask has 2 bytes, expected 0 or 1"),
+            "{e}"
+        );
     }
 
     #[test]

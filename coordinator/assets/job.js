@@ -20,6 +20,8 @@
     'L_U': 'L_U — combined, photometric part',
     'abs_err': '|D − D_GT| on LiDAR pixels (m)',
     'pe': 'min reprojection error',
+    'distill_ess': 'distillation weights: effective sample size / pixels',
+    'distill_nosignal': 'share of distillation weight where the teacher had no depth signal',
   };
   const TERM_ORDER = Object.keys(TERM_LABELS);
   const IMAGE_SLOTS = [

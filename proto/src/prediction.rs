@@ -5,7 +5,7 @@
 use crate::codec::{self, F16Map};
 use crate::pb;
 use bytes::Bytes;
-use mdd_common::peer::{check_maps, Header, LayoutError, Prediction};
+use mdd_common::peer::{check_maps, check_signal, Header, LayoutError, Prediction};
 
 /// Why a wire prediction was refused.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -22,12 +22,15 @@ pub struct CheckedPrediction(pb::Prediction);
 
 impl CheckedPrediction {
     /// The one check of a prediction from the network: f16 maps, one sample id per sample, both maps
-    /// `batch × height × width × 2` bytes long (checked arithmetic), finite values and positive depth.
+    /// `batch × height × width × 2` bytes long (checked arithmetic), finite values and positive depth, and a
+    /// signal mask that is empty or one bit per pixel.
     pub fn check(p: pb::Prediction) -> Result<CheckedPrediction, PredictionError> {
         if p.dtype != pb::Dtype::F16 as i32 {
             return Err(PredictionError::Dtype(p.dtype));
         }
         check_maps(&header(&p), &F16Map(&p.depth), &F16Map(&p.log_sigma))?;
+        // The maps passed: their byte length is the checked pixel count times 2.
+        check_signal(p.signal.len(), p.depth.len() / 2)?;
         Ok(CheckedPrediction(p))
     }
 
@@ -77,6 +80,7 @@ impl CheckedPrediction {
             width: p.width as usize,
             depth: codec::decode_whole(&p.depth),
             log_sigma: codec::decode_whole(&p.log_sigma),
+            signal: p.signal.to_vec(),
         }
     }
 

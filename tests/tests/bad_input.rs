@@ -75,6 +75,7 @@ fn maps(step: u64, b: u32, h: u32, w: u32, value: f32) -> pb::Prediction {
         dtype: pb::Dtype::F16 as i32,
         depth: bytes.clone(),
         log_sigma: bytes,
+        signal: Default::default(),
     }
 }
 

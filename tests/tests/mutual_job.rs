@@ -50,6 +50,31 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
                 .all(|m| m.exchange_ms > 0.0),
             "{b}: a step without an exchange"
         );
+        // Every step carries the distillation weights' diagnostics: the effective sample size over the pixel
+        // count in (0, 1], and the share of the weight where the teacher (which sends its signal mask) had no
+        // depth signal, in [0, 1].
+        for m in history
+            .metrics
+            .iter()
+            .filter(|m| branch_field(m.branch, "branch").unwrap() == b)
+        {
+            let ess = m.losses.get("distill_ess").copied();
+            assert!(ess.is_some_and(|v| v > 0.0 && v <= 1.0), "{b}: {ess:?}");
+            let off = m.losses.get("distill_nosignal").copied();
+            assert!(
+                off.is_some_and(|v| (0.0..=1.0).contains(&v)),
+                "{b}: {off:?}"
+            );
+        }
+    }
+    // They reach Prometheus as loss terms.
+    let (code, prom) = http_get(cluster.http, "/metrics").unwrap();
+    assert_eq!(code, 200);
+    for term in ["distill_ess", "distill_nosignal"] {
+        for branch in ["sup", "unsup"] {
+            let series = format!("branch=\"{branch}\",term=\"{term}\"");
+            assert!(prom.contains(&series), "no {series} in /metrics:\n{prom}");
+        }
     }
 
     // Validation (and test) metrics were reported for both branches.

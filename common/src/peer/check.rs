@@ -65,6 +65,8 @@ pub enum LayoutError {
     Depth { index: usize, value: f32 },
     #[error("log σ value {value} at index {index} is not finite")]
     LogSigma { index: usize, value: f32 },
+    #[error("signal mask has {len} bytes, expected 0 or {want}")]
+    Signal { len: usize, want: usize },
 }
 
 /// The layout and values of one prediction: one sample id per sample, both maps `batch × height × width`

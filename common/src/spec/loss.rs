@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::SpecError;
-pub use crate::losses::DistillVariant;
+pub use crate::losses::{DistillError, DistillVariant};
 
 /// Which views the unsupervised photometric loss uses (Monodepth2's M, S and MS).
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq)]
@@ -43,6 +43,20 @@ pub struct LossSpec {
     pub distill_variant: DistillVariant,
     /// Threshold τ on σ of the UT and UWT variants.
     pub tau: f64,
+    /// The distillation error: `metres` (|D_s − D_t|, the paper's), or scale-free `relative`
+    /// (|D_s − D_t|/D_t) or `inverse` (|1/D_s − 1/D_t|).
+    pub distill_error: DistillError,
+    /// No distillation weight where the teacher had no depth signal of its own (the sup teacher: no LiDAR
+    /// label at or above the pixel in its column; the unsup teacher: auto-masked, its identity error was the
+    /// minimum).
+    pub distill_signal_mask: bool,
+    /// Ours, beyond the paper: distil only where the teacher is more certain than the student, each σ taken
+    /// relative to its own image's median (the branches' σ have different units).
+    pub distill_relative_confidence: bool,
+    /// Steps without distillation at the start (the networks train alone first).
+    pub distill_warmup: u64,
+    /// Steps over which λ_S and λ_U then grow linearly from 0 to their values (0 = at once).
+    pub distill_ramp: u64,
     /// λ of the naive combined loss L_S + λ·L_U + λ_smooth·L_smooth.
     pub combined_lambda: f64,
     /// Unsupervised views.
@@ -68,6 +82,11 @@ impl Default for LossSpec {
             distill: true,
             distill_variant: DistillVariant::Uw,
             tau: 0.1,
+            distill_error: DistillError::Metres,
+            distill_signal_mask: false,
+            distill_relative_confidence: false,
+            distill_warmup: 0,
+            distill_ramp: 0,
             combined_lambda: 1.0,
             unsup_mode: UnsupMode::MS,
             automask: true,
@@ -76,6 +95,18 @@ impl Default for LossSpec {
 }
 
 impl LossSpec {
+    /// The share of λ_S and λ_U that applies at `step`: 0 before `distill_warmup`, then rising linearly to 1
+    /// over `distill_ramp` steps (the first ramp step has 1/ramp), 1 afterwards.
+    pub fn distill_factor(&self, step: u64) -> f64 {
+        if step < self.distill_warmup {
+            0.0
+        } else if self.distill_ramp == 0 {
+            1.0
+        } else {
+            ((step - self.distill_warmup + 1) as f64 / self.distill_ramp as f64).min(1.0)
+        }
+    }
+
     /// Every weight finite and non-negative, the σ weights positive, α in [0, 1].
     pub fn validate(&self) -> Result<(), SpecError> {
         for (field, v) in [
@@ -108,6 +139,45 @@ impl LossSpec {
         if !(0.0..=1.0).contains(&self.alpha) {
             return Err(SpecError::new("loss.alpha", "must be in [0, 1]"));
         }
+        for (field, v) in [
+            ("loss.distill_warmup", self.distill_warmup),
+            ("loss.distill_ramp", self.distill_ramp),
+        ] {
+            if v > 10_000_000 {
+                return Err(SpecError::new(
+                    field,
+                    format!("{v}: must be at most 10000000 steps"),
+                ));
+            }
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_distillation_factor_by_hand() {
+        let mut l = LossSpec::default();
+        // Off by default: the paper's λ from step 0.
+        assert_eq!(l.distill_factor(0), 1.0);
+        // Warm-up of 100 steps, ramp of 4: steps 0..99 → 0, 100 → 1/4, 101 → 2/4, 102 → 3/4, 103 on → 1.
+        l.distill_warmup = 100;
+        l.distill_ramp = 4;
+        let f: Vec<f64> = [0, 99, 100, 101, 102, 103, 5000]
+            .into_iter()
+            .map(|s| l.distill_factor(s))
+            .collect();
+        assert_eq!(f, vec![0.0, 0.0, 0.25, 0.5, 0.75, 1.0, 1.0]);
+        // A ramp without warm-up starts at step 0 with 1/ramp.
+        l.distill_warmup = 0;
+        l.distill_ramp = 2;
+        assert_eq!((l.distill_factor(0), l.distill_factor(1)), (0.5, 1.0));
+        // A warm-up alone switches on at once.
+        l.distill_warmup = 3;
+        l.distill_ramp = 0;
+        assert_eq!((l.distill_factor(2), l.distill_factor(3)), (0.0, 1.0));
     }
 }

@@ -18,7 +18,7 @@ use std::path::PathBuf;
 pub use branch::{AugmentSpec, BranchSpec};
 pub use dataset::{DataSource, DatasetSpec, SparseKind};
 pub use eval::{EvalProtocol, EvalSpec};
-pub use loss::{DistillVariant, LossSpec, UnsupMode};
+pub use loss::{DistillError, DistillVariant, LossSpec, UnsupMode};
 pub use model::{EncoderSpec, ModelSpec};
 pub use schedule::ScheduleSpec;
 

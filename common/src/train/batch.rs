@@ -8,7 +8,8 @@ use candle_core::Tensor;
 use super::{frames_for, BranchTrainer, TrainError, DTYPE};
 use crate::data::{augment, FrameId, Sample, Side};
 use crate::geometry::{invert_intrinsics, mats_to_tensor, stereo_transform};
-use crate::peer::Prediction;
+use crate::losses::TeacherMaps;
+use crate::peer::{pack_signal, Prediction};
 
 /// A batch as tensors.
 pub(super) struct Batch {
@@ -163,18 +164,27 @@ impl BranchTrainer {
         Ok(())
     }
 
-    /// Our detached full-resolution predictions in the canonical orientation.
+    /// Our detached full-resolution predictions in the canonical orientation, with the signal mask
+    /// (`signal`: one flag per pixel in our view; empty for none).
     pub(super) fn prediction(
         &self,
         step: u64,
         batch: &Batch,
         depth: &Tensor,
         log_sigma: &Tensor,
+        signal: &[bool],
     ) -> Result<Prediction, TrainError> {
         let mut d: Vec<f32> = depth.detach().flatten_all()?.to_vec1()?;
         let mut s: Vec<f32> = log_sigma.detach().flatten_all()?.to_vec1()?;
         flip_maps(&mut d, &batch.flipped, batch.h, batch.w);
         flip_maps(&mut s, &batch.flipped, batch.h, batch.w);
+        let signal = if signal.is_empty() {
+            Vec::new()
+        } else {
+            let mut bits = signal.to_vec();
+            flip_maps(&mut bits, &batch.flipped, batch.h, batch.w);
+            pack_signal(&bits)
+        };
         Ok(Prediction {
             step,
             sample_ids: batch.ids.clone(),
@@ -183,6 +193,7 @@ impl BranchTrainer {
             width: batch.w,
             depth: d,
             log_sigma: s,
+            signal,
         })
     }
 
@@ -191,21 +202,48 @@ impl BranchTrainer {
         &self,
         batch: &Batch,
         p: &Prediction,
-    ) -> Result<(Tensor, Tensor), TrainError> {
+    ) -> Result<Teacher, TrainError> {
         let mut d = p.depth.clone();
         let mut s = p.log_sigma.clone();
         flip_maps(&mut d, &batch.flipped, batch.h, batch.w);
         flip_maps(&mut s, &batch.flipped, batch.h, batch.w);
         let shape = (batch.b, 1, batch.h, batch.w);
-        Ok((
-            Tensor::from_vec(d, shape, &self.device)?,
-            Tensor::from_vec(s, shape, &self.device)?,
-        ))
+        let signal = match p.signal_flags() {
+            Some(mut bits) => {
+                flip_maps(&mut bits, &batch.flipped, batch.h, batch.w);
+                let v: Vec<f32> = bits.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+                Some(Tensor::from_vec(v, shape, &self.device)?)
+            }
+            None => None,
+        };
+        Ok(Teacher {
+            depth: Tensor::from_vec(d, shape, &self.device)?,
+            log_sigma: Tensor::from_vec(s, shape, &self.device)?,
+            signal,
+        })
+    }
+}
+
+/// The other branch's maps in our view: depth (m), log σ and, when it sent one, its signal mask (1 where it
+/// had a depth signal of its own), each [B, 1, H, W].
+pub(super) struct Teacher {
+    pub depth: Tensor,
+    pub log_sigma: Tensor,
+    pub signal: Option<Tensor>,
+}
+
+impl Teacher {
+    pub fn maps(&self) -> TeacherMaps<'_> {
+        TeacherMaps {
+            depth: &self.depth,
+            log_sigma: &self.log_sigma,
+            signal: self.signal.as_ref(),
+        }
     }
 }
 
 /// Mirror the maps of flipped samples in place (batch of h×w maps).
-fn flip_maps(v: &mut [f32], flipped: &[bool], h: usize, w: usize) {
+fn flip_maps<T>(v: &mut [T], flipped: &[bool], h: usize, w: usize) {
     for (i, &f) in flipped.iter().enumerate() {
         if f {
             for row in v[i * h * w..(i + 1) * h * w].chunks_mut(w) {

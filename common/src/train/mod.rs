@@ -7,6 +7,7 @@
 
 mod batch;
 mod checkpoint_state;
+mod distill;
 mod error;
 mod networks;
 mod role;
@@ -20,13 +21,13 @@ use crate::data::Dataset;
 use crate::evaluate::{evaluate_branch, EvalReport};
 use crate::geometry::pixel_grid;
 use crate::init::SeededVarMap;
-use crate::losses::DistillParams;
 use crate::model::{DepthNet, PoseNet};
 use crate::optim::Adam;
 use crate::pretrained::load_pretrained_encoder;
 use crate::spec::{Branch, JobSpec};
 
 pub use checkpoint_state::load_model_vars;
+pub use distill::{ESS_TERM, NOSIGNAL_TERM};
 pub use error::TrainError;
 pub use networks::build_networks;
 pub use role::{frames_for, Role};
@@ -123,13 +124,5 @@ impl BranchTrainer {
         )
         .map_err(Box::new)?;
         Ok(report)
-    }
-
-    /// The distillation term's settings from the job's loss spec.
-    fn distill_params(&self) -> DistillParams {
-        DistillParams {
-            variant: self.spec.loss.distill_variant,
-            tau: self.spec.loss.tau,
-        }
     }
 }

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Tensor};
 
+use super::sup::lidar_signal;
 use super::{BranchTrainer, Role, TrainError};
 use crate::data::{FrameId, Sample};
 use crate::geometry::disp_to_depth;
@@ -19,8 +20,10 @@ use crate::viz::thumbnail_png;
 pub struct StepReport {
     pub step: u64,
     /// Every loss term by name: `L_S,u`, `L_S,u'`, `filter`, `L_S,d`, `L_U,u`, `L_U,d`, `L_smooth`,
-    /// `L_S`, `L_U` (combined), `total`, and two diagnostics without gradient: `abs_err` (mean |D − D_GT| over
-    /// labelled pixels, metres) and `pe` (mean min-reprojection error).
+    /// `L_S`, `L_U` (combined), `total`, and diagnostics without gradient: `abs_err` (mean |D − D_GT| over
+    /// labelled pixels, metres), `pe` (mean min-reprojection error) and, with distillation,
+    /// `distill_ess` (the effective sample size of its weights over the pixel count) and `distill_nosignal`
+    /// (the share of its weight where the teacher had no depth signal).
     pub losses: BTreeMap<String, f64>,
     pub lr: f64,
     pub step_ms: f64,
@@ -59,7 +62,20 @@ impl BranchTrainer {
             let s = up(s, batch.h, batch.w)?;
             full.push((disp_to_depth(&d, min_d, max_d)?.1, s));
         }
-        let ours = self.prediction(step, &batch, &full[0].0, &full[0].1)?;
+        // The unsup objective's finest warps come before the exchange: they say where the branch had a
+        // depth signal, which its signal mask sends along with its maps.
+        let photo = if self.role.uses_photometric() {
+            Some(self.photometric(step, &batch, &full[0].0)?)
+        } else {
+            None
+        };
+        let mutual = peer.is_some() && self.spec.kind == JobKind::Mutual;
+        let signal = match (&photo, &batch.sparse) {
+            (Some(p), _) => p.signal.clone(),
+            (None, Some(sparse)) if mutual => lidar_signal(sparse)?,
+            _ => Vec::new(),
+        };
+        let ours = self.prediction(step, &batch, &full[0].0, &full[0].1, &signal)?;
         let preview = if report_now {
             Some(first_of(&ours))
         } else {
@@ -82,12 +98,25 @@ impl BranchTrainer {
         };
 
         let mut terms: BTreeMap<String, Tensor> = BTreeMap::new();
-        let total = match self.role {
-            Role::Sup => self.sup_loss(&batch, &full, teacher.as_ref(), &mut terms)?,
-            Role::Unsup => {
-                self.unsup_loss(step, &batch, &out.disp, &full, teacher.as_ref(), &mut terms)?
+        let total = match (self.role, photo) {
+            (Role::Sup, _) => self.sup_loss(step, &batch, &full, teacher.as_ref(), &mut terms)?,
+            (Role::Unsup, Some(photo)) => self.unsup_loss(
+                step,
+                &batch,
+                &out.disp,
+                &full,
+                photo,
+                teacher.as_ref(),
+                &mut terms,
+            )?,
+            (Role::Combined, Some(photo)) => {
+                self.unsup_loss(step, &batch, &out.disp, &full, photo, None, &mut terms)?
             }
-            Role::Combined => self.unsup_loss(step, &batch, &out.disp, &full, None, &mut terms)?,
+            (_, None) => {
+                return Err(TrainError::Batch(
+                    "the photometric terms were not computed".into(),
+                ))
+            }
         };
         terms.insert("total".into(), total.clone());
         let mut losses = BTreeMap::new();
@@ -161,5 +190,6 @@ fn first_of(p: &Prediction) -> Prediction {
         width: p.width,
         depth: p.depth[..n].to_vec(),
         log_sigma: p.log_sigma[..n].to_vec(),
+        signal: Vec::new(),
     }
 }

@@ -1,22 +1,24 @@
 //! The supervised branch's objective: L_S,u (the Laplacian likelihood of the sparse LiDAR depth, plus
-//! unprojected point filtering) and, with a teacher, λ_S·L_S,d; every term averaged over the scales.
+//! unprojected point filtering) and, with a teacher, λ_S·L_S,d; every term averaged over the scales. Also the
+//! branch's signal mask for the exchange: where its LiDAR gave it depth.
 
 use std::collections::BTreeMap;
 
 use candle_core::Tensor;
 
-use super::batch::Batch;
+use super::batch::{Batch, Teacher};
 use super::{BranchTrainer, TrainError};
-use crate::losses::{distillation, supervised_l1, supervised_nll};
+use crate::losses::{supervised_l1, supervised_nll};
 
 impl BranchTrainer {
     /// L_S,u (+ λ_S·L_S,d) over the full-resolution (depth, log σ) of every scale; each term goes into
     /// `terms` by name.
     pub(super) fn sup_loss(
         &self,
+        step: u64,
         batch: &Batch,
         full: &[(Tensor, Tensor)],
-        teacher: Option<&(Tensor, Tensor)>,
+        teacher: Option<&Teacher>,
         terms: &mut BTreeMap<String, Tensor>,
     ) -> Result<Tensor, TrainError> {
         let l = &self.spec.loss;
@@ -28,15 +30,11 @@ impl BranchTrainer {
         let n = full.len() as f64;
         let mut lik = Vec::new();
         let mut filt = Vec::new();
-        let mut dist = Vec::new();
         for (depth, log_sigma) in full {
             let t = supervised_nll(depth, log_sigma, gt, l.mu_s, filter_m)?;
             lik.push(t.likelihood.clone());
             if let Some(f) = t.filtering {
                 filt.push(f);
-            }
-            if let Some((td, ts)) = teacher {
-                dist.push(distillation(depth, td, ts, self.distill_params())?);
             }
         }
         // Diagnostic (no gradient): mean |D − D_GT| over labelled pixels at full resolution, in metres.
@@ -50,11 +48,58 @@ impl BranchTrainer {
             lsu = (lsu + f)?;
         }
         terms.insert("L_S,u".into(), lsu.clone());
-        if dist.is_empty() {
+        let Some(teacher) = teacher else {
             return Ok(lsu);
+        };
+        match self.distill_term(step, full, teacher, "L_S,d", l.lambda_s, terms)? {
+            Some(d) => Ok((lsu + d)?),
+            None => Ok(lsu),
         }
-        let d = (Tensor::stack(&dist, 0)?.sum_all()? / n)?;
-        terms.insert("L_S,d".into(), d.clone());
-        Ok((lsu + (d * l.lambda_s)?)?)
+    }
+}
+
+/// Where the sup branch had a depth signal, one flag per pixel of `sparse` ([B, 1, H, W], 0 = no label):
+/// a labelled pixel, or any pixel below the topmost label of its column. What stays unsignalled is what the
+/// LiDAR never reaches: above the scan in each column, and columns without a single label.
+pub(super) fn lidar_signal(sparse: &Tensor) -> Result<Vec<bool>, TrainError> {
+    let (b, _, h, w) = sparse.dims4()?;
+    let v: Vec<f32> = sparse.flatten_all()?.to_vec1()?;
+    let mut out = vec![false; v.len()];
+    for i in 0..b {
+        let img = &v[i * h * w..(i + 1) * h * w];
+        for x in 0..w {
+            if let Some(top) = (0..h).find(|&y| img[y * w + x] > 0.0) {
+                for y in top..h {
+                    out[i * h * w + y * w + x] = true;
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn signal_is_everything_from_the_topmost_label_of_each_column_down() {
+        // One 3×4 map: column 0 labelled at row 1, column 1 at row 0 and 2, column 2 never, column 3 at
+        // row 2 only.
+        #[rustfmt::skip]
+        let gt = [
+            0.0f32, 5.0, 0.0, 0.0,
+            4.0,    0.0, 0.0, 0.0,
+            0.0,    6.0, 0.0, 9.0,
+        ];
+        let t = Tensor::from_vec(gt.to_vec(), (1, 1, 3, 4), &Device::Cpu).unwrap();
+        #[rustfmt::skip]
+        let want = [
+            false, true, false, false,
+            true,  true, false, false,
+            true,  true, false, true,
+        ];
+        assert_eq!(lidar_signal(&t).unwrap(), want);
     }
 }

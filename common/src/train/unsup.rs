@@ -2,6 +2,8 @@
 //! target with the predicted depth, take the per-pixel minimum reprojection error (auto-masked by the
 //! unwarped sources' errors), weight it by the branch's own σ (L_U,u), add the edge-aware smoothness and,
 //! with a teacher, λ_U·L_U,d. The combined baseline uses the same warps with the plain error and LiDAR L1.
+//! The finest scale's warps are computed before the exchange ([`Photometric`]): the branch's signal mask,
+//! which travels with its maps, says where the warped views rather than the identity won the minimum.
 
 use std::collections::BTreeMap;
 
@@ -10,41 +12,91 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::batch::Batch;
+use super::batch::{Batch, Teacher};
 use super::{BranchTrainer, Role, TrainError};
 use crate::data::FrameId;
 use crate::geometry::{backproject, project, transformation_from_parameters};
 use crate::losses::{
-    distillation, edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1,
-    uncertainty_weighted,
+    edge_aware_smoothness, min_reprojection, photometric_error, supervised_l1, uncertainty_weighted,
 };
 use crate::ops::{resize_bilinear, sample_bilinear};
+use crate::spec::JobKind;
 use crate::spec::UnsupMode;
 
 /// Smallest per-pixel photometric error used in L_U,u (σ_U* = e/μ_U stays ≥ 3e-3).
 const PE_FLOOR: f64 = 1e-4;
 
+/// The photometric side of the objective up to the finest scale's error: the source views with their
+/// transforms, the identity errors (auto-masking), the finest scale's floored min-reprojection error, and
+/// the signal mask of a mutual job (one flag per pixel: the warped views' error was below the identity's;
+/// every pixel without auto-masking; empty outside mutual jobs).
+pub(super) struct Photometric {
+    sources: Vec<(FrameId, Tensor)>,
+    identity: Vec<Tensor>,
+    finest: Tensor,
+    pub signal: Vec<bool>,
+}
+
 impl BranchTrainer {
+    /// The warps of the finest scale's `depth` (full resolution), before the exchange.
+    pub(super) fn photometric(
+        &self,
+        step: u64,
+        batch: &Batch,
+        depth: &Tensor,
+    ) -> Result<Photometric, TrainError> {
+        let sources = self.source_transforms(batch)?;
+        let identity = if self.spec.loss.automask {
+            self.identity_errors(step, batch, &sources)?
+        } else {
+            Vec::new()
+        };
+        let warped = self.warped_errors(batch, depth, &sources)?;
+        let finest = floored_min(&identity, &warped)?;
+        let signal = if self.spec.kind != JobKind::Mutual {
+            Vec::new()
+        } else if identity.is_empty() {
+            vec![true; batch.b * batch.h * batch.w]
+        } else {
+            let won = min_reprojection(&warped)?
+                .detach()
+                .lt(&min_reprojection(&identity)?.detach())?;
+            won.flatten_all()?
+                .to_vec1::<u8>()?
+                .into_iter()
+                .map(|v| v != 0)
+                .collect()
+        };
+        Ok(Photometric {
+            sources,
+            identity,
+            finest,
+            signal,
+        })
+    }
+
     /// L_U,u + λ_smooth·L_smooth (+ λ_U·L_U,d), or for the combined role L_S + λ·L_U + λ_smooth·L_smooth,
-    /// over the scales' network disparities `disp` and full-resolution (depth, log σ) `full`; each term
-    /// goes into `terms` by name.
+    /// over the scales' network disparities `disp` and full-resolution (depth, log σ) `full`, with the finest
+    /// scale's warps `photo`; each term goes into `terms` by name.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn unsup_loss(
         &self,
         step: u64,
         batch: &Batch,
         disp: &[Tensor],
         full: &[(Tensor, Tensor)],
-        teacher: Option<&(Tensor, Tensor)>,
+        photo: Photometric,
+        teacher: Option<&Teacher>,
         terms: &mut BTreeMap<String, Tensor>,
     ) -> Result<Tensor, TrainError> {
         let l = &self.spec.loss;
         let target = &batch.color[&FrameId::Cur];
-        let sources = self.source_transforms(batch)?;
-        let identity = if l.automask {
-            self.identity_errors(step, batch, &sources)?
-        } else {
-            Vec::new()
-        };
+        let Photometric {
+            sources,
+            identity,
+            finest,
+            ..
+        } = photo;
         let gt = if self.role == Role::Combined {
             Some(
                 batch
@@ -59,13 +111,15 @@ impl BranchTrainer {
         let mut photo = Vec::new();
         let mut smooth = Vec::new();
         let mut l1 = Vec::new();
-        let mut dist = Vec::new();
         for (s, ((depth, log_sigma), disp_s)) in full.iter().zip(disp).enumerate() {
-            let to_optimise = self.reprojection_error(batch, depth, &sources, &identity)?;
-            if s == 0 {
+            let to_optimise = if s == 0 {
                 // Diagnostic (no gradient): the mean min-reprojection error at full resolution.
-                terms.insert("pe".into(), to_optimise.detach().mean_all()?);
-            }
+                terms.insert("pe".into(), finest.detach().mean_all()?);
+                finest.clone()
+            } else {
+                let warped = self.warped_errors(batch, depth, &sources)?;
+                floored_min(&identity, &warped)?
+            };
             photo.push(match self.role {
                 Role::Combined => to_optimise.mean_all()?,
                 _ => uncertainty_weighted(&to_optimise, log_sigma, l.mu_u)?,
@@ -73,9 +127,6 @@ impl BranchTrainer {
             smooth.push(smoothness(s, disp_s, target)?);
             if let Some(gt) = gt {
                 l1.push(supervised_l1(depth, gt)?);
-            }
-            if let Some((td, ts)) = teacher {
-                dist.push(distillation(depth, td, ts, self.distill_params())?);
             }
         }
         let mean = |v: &[Tensor]| -> Result<Tensor, TrainError> {
@@ -92,13 +143,14 @@ impl BranchTrainer {
             return Ok(((ls + (photo * l.combined_lambda)?)? + smooth_w)?);
         }
         terms.insert("L_U,u".into(), photo.clone());
-        let mut total = (photo + smooth_w)?;
-        if !dist.is_empty() {
-            let d = mean(&dist)?;
-            terms.insert("L_U,d".into(), d.clone());
-            total = (total + (d * l.lambda_u)?)?;
+        let total = (photo + smooth_w)?;
+        let Some(teacher) = teacher else {
+            return Ok(total);
+        };
+        match self.distill_term(step, full, teacher, "L_U,d", l.lambda_u, terms)? {
+            Some(d) => Ok((total + d)?),
+            None => Ok(total),
         }
-        Ok(total)
     }
 
     /// The source views and their transforms from the target camera: the previous and next frames with
@@ -159,27 +211,31 @@ impl BranchTrainer {
         Ok(identity)
     }
 
-    /// The per-pixel minimum over the identity errors and the errors of every source warped into the target
-    /// with `depth`, floored at [`PE_FLOOR`].
-    fn reprojection_error(
+    /// The photometric error of every source warped into the target with `depth`.
+    fn warped_errors(
         &self,
         batch: &Batch,
         depth: &Tensor,
         sources: &[(FrameId, Tensor)],
-        identity: &[Tensor],
-    ) -> Result<Tensor, TrainError> {
+    ) -> Result<Vec<Tensor>, TrainError> {
         let target = &batch.color[&FrameId::Cur];
         let points = backproject(depth, &batch.inv_k, &self.grid)?;
-        let mut errors = identity.to_vec();
+        let mut errors = Vec::with_capacity(sources.len());
         for (f, t) in sources {
             let pix = project(&points, &batch.k, t, batch.h, batch.w)?;
             let warped = sample_bilinear(&batch.color[f], &pix)?;
             errors.push(photometric_error(&warped, target, self.spec.loss.alpha)?);
         }
-        // The 1e-5 tie-breaking noise can make the minimum slightly negative, and an error of exactly 0
-        // would let log σ fall without bound under e/σ + μ log σ: floor the error before weighting by σ.
-        Ok(min_reprojection(&errors)?.clamp(PE_FLOOR, f64::INFINITY)?)
+        Ok(errors)
     }
+}
+
+/// The per-pixel minimum over the identity errors and the warped errors, floored at [`PE_FLOOR`].
+fn floored_min(identity: &[Tensor], warped: &[Tensor]) -> Result<Tensor, TrainError> {
+    let errors: Vec<Tensor> = identity.iter().chain(warped).cloned().collect();
+    // The 1e-5 tie-breaking noise can make the minimum slightly negative, and an error of exactly 0
+    // would let log σ fall without bound under e/σ + μ log σ: floor the error before weighting by σ.
+    Ok(min_reprojection(&errors)?.clamp(PE_FLOOR, f64::INFINITY)?)
 }
 
 /// The edge-aware smoothness of scale `s`'s disparity against the target resized to it, scaled by 1/2^s.

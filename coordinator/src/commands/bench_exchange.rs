@@ -112,6 +112,7 @@ fn prediction(step: u64, a: &BenchArgs, n: usize, seed: u16) -> pb::Prediction {
         dtype: pb::Dtype::F16 as i32,
         depth: encode_f16(&depth),
         log_sigma: encode_f16(&log_sigma),
+        signal: Default::default(),
     }
 }
 

@@ -80,6 +80,7 @@ mod tests {
             dtype: pb::Dtype::F16 as i32,
             depth: encode_f16(&depth),
             log_sigma: encode_f16(&ls),
+            signal: Default::default(),
         })
         .unwrap()
     }

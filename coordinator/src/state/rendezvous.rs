@@ -280,6 +280,7 @@ mod tests {
             dtype: pb::Dtype::F16 as i32,
             depth: encode_f16(&vec![depth; n]),
             log_sigma: encode_f16(&vec![-1.0; n]),
+            signal: Default::default(),
         }
     }
 

@@ -23,6 +23,7 @@ impl From<&Prediction> for pb::Prediction {
             dtype: pb::Dtype::F16 as i32,
             depth: encode_f16(&p.depth),
             log_sigma: encode_f16(&p.log_sigma),
+            signal: p.signal.clone().into(),
         }
     }
 }
@@ -71,6 +72,7 @@ mod tests {
             width: 3,
             depth: (1..=12).map(|d| d as f32 * 0.75).collect(),
             log_sigma: (0..12).map(|s| s as f32 * 0.1 - 0.5).collect(),
+            signal: vec![0b1010_0101, 0b0000_1001],
         }
     }
 
@@ -85,6 +87,7 @@ mod tests {
             dtype: pb::Dtype::F16 as i32,
             depth: encode_f16(&vec![value; n]),
             log_sigma: encode_f16(&vec![-1.0; n]),
+            signal: Default::default(),
         }
     }
 
@@ -101,6 +104,7 @@ mod tests {
         assert_eq!(decode_f16(&msg.depth).unwrap()[1], 1.5);
         let back = Prediction::try_from(msg.clone()).unwrap();
         assert_eq!((back.step, &back.sample_ids), (7, &p.sample_ids));
+        assert_eq!(back.signal, p.signal, "the signal mask travels as it is");
         for (a, b) in p
             .depth
             .iter()
@@ -211,6 +215,24 @@ mod tests {
         let mut p = wire(1, 4, 4, 5.0);
         p.log_sigma = encode_f16(&[0.0; 15]);
         assert!(refusal(p).to_string().starts_with("log σ has 30 bytes"));
+    }
+
+    #[test]
+    fn a_signal_mask_of_the_wrong_length_is_refused() {
+        // 2×2×3 = 12 pixels: 2 bytes of mask, or none.
+        let mut p = wire(2, 2, 3, 5.0);
+        p.signal = vec![0xff, 0x0f].into();
+        assert!(CheckedPrediction::check(p.clone()).is_ok());
+        p.signal = vec![0xff].into();
+        assert_eq!(
+            refusal(p.clone()).to_string(),
+            "signal mask has 1 bytes, expected 0 or 2"
+        );
+        p.signal = vec![0; 3].into();
+        assert!(matches!(
+            refusal(p),
+            PredictionError::Layout(LayoutError::Signal { len: 3, want: 2 })
+        ));
     }
 
     #[test]

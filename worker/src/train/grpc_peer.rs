@@ -238,6 +238,7 @@ mod tests {
             width: 2,
             depth: vec![1.0, 2.0, 3.0, 4.0],
             log_sigma: vec![0.0, -1.0, 0.5, 0.25],
+            signal: vec![0b0101],
         };
         let got = std::thread::spawn(move || {
             let got = peer.exchange(&ours);
@@ -260,6 +261,11 @@ mod tests {
         let theirs = got.0.unwrap();
         assert_eq!(theirs.depth, vec![2.0, 4.0, 6.0, 8.0]);
         assert_eq!(theirs.log_sigma, vec![0.0, -1.0, 0.5, 0.25]);
+        assert_eq!(
+            theirs.signal,
+            vec![0b0101],
+            "the signal mask comes back with the maps"
+        );
         assert!(matches!(got.1, Err(PeerError::Timeout(_))), "{:?}", got.1);
         let e = got.2.unwrap_err().to_string();
         assert!(e.contains("steps differ: peer 96, ours 97"), "{e}");
@@ -303,6 +309,7 @@ mod tests {
             width: 2,
             depth: vec![1.0, f32::NAN],
             log_sigma: vec![0.0, 0.0],
+            signal: Vec::new(),
         };
         let e = peer.exchange(&bad).unwrap_err();
         assert!(matches!(e, PeerError::Mismatch(_)), "{e}");
