@@ -345,7 +345,9 @@ mod tests {
         let sv = Var::from_tensor(&s).unwrap();
         let tv = Var::from_tensor(&t).unwrap();
         let lv = Var::from_tensor(&ls).unwrap();
-        let own = Var::from_tensor(&ls).unwrap();
+        // The student's own log σ: the gate keeps pixels 0 and 1 (as in the gate's test), so the term is not 0.
+        let own_ls = Tensor::new(&[[[[3.0f64, 3.0], [1.0, 1.0]]]], &Device::Cpu).unwrap();
+        let own = Var::from_tensor(&own_ls).unwrap();
         let signal = Var::from_tensor(&ls.ones_like().unwrap()).unwrap();
         let p = DistillParams {
             signal_mask: true,
