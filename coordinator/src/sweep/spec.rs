@@ -575,6 +575,28 @@ distill_variant = "ut"
         assert_eq!(m0.dataset, full.dataset);
         assert_eq!(m0.schedule, full.schedule);
         assert_eq!(m0.model, full.model);
+        // The old reports were scored on the dense depth: their files keep that protocol.
+        assert_eq!(full.eval.protocol, mdd_common::spec::EvalProtocol::Dense);
+    }
+
+    #[test]
+    fn the_distillation_validation_sweep_expands_on_the_kitti_like_base() {
+        use mdd_common::spec::{DistillError, EvalProtocol, SparseKind};
+        let s =
+            Sweep::from_toml(include_str!("../../../benchmarks/distill_val.toml"), &[]).unwrap();
+        let of = |row: &str| &s.jobs.iter().find(|j| j.member.row == row).unwrap().spec;
+        let base = of("D+M+N");
+        assert_eq!(base.eval.protocol, EvalProtocol::Kitti);
+        assert_eq!(base.dataset.sparse, SparseKind::Annotated);
+        assert_eq!(base.dataset.native_scale, 2);
+        assert!(!base.loss.distill_signal_mask && base.loss.distill_warmup == 0);
+        assert!(of("signal_mask").loss.distill_signal_mask);
+        assert_eq!(of("warmup").loss.distill_warmup, 40);
+        assert!(of("relconf").loss.distill_relative_confidence);
+        assert_eq!(of("relative").loss.distill_error, DistillError::Relative);
+        let all = &of("all").loss;
+        assert!(all.distill_signal_mask && all.distill_relative_confidence);
+        assert_eq!((all.distill_warmup, all.distill_ramp), (40, 20));
     }
 
     fn result(row: &str, seed: u64, branch: &str, abs_rel: f64, a1: f64) -> MemberResult {
