@@ -65,6 +65,7 @@ fn preview(height: u32, width: u32, bytes: usize) -> pb::Prediction {
         dtype: pb::Dtype::F16 as i32,
         depth: vec![0u8; bytes].into(),
         log_sigma: vec![0u8; bytes].into(),
+        signal: Default::default(),
     }
 }
 

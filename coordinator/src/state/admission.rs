@@ -108,10 +108,11 @@ pub fn step_memory(spec: &JobSpec, branch: Branch) -> StepMemory {
     }
 }
 
-/// Bytes of a prediction message of `batch` samples (depth and log σ, f16), with its overhead; None when it
-/// does not fit a u64.
+/// Bytes of a prediction message of `batch` samples (depth and log σ, f16, and the signal mask's bit per
+/// pixel), with its overhead; None when it does not fit a u64.
 pub fn prediction_message_bytes(spec: &JobSpec, batch: u64) -> Option<u64> {
-    let maps = batch.checked_mul(pixels(spec))?.checked_mul(2 * 2)?;
+    let n = batch.checked_mul(pixels(spec))?;
+    let maps = n.checked_mul(2 * 2)?.checked_add(n.div_ceil(8))?;
     maps.checked_add(MESSAGE_FIXED_BYTES)?
         .checked_add(batch.checked_mul(MESSAGE_BYTES_PER_SAMPLE)?)
 }

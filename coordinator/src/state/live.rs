@@ -181,6 +181,7 @@ mod tests {
             dtype: pb::Dtype::F16 as i32,
             depth: encode_f16(&vec![2.0; n]),
             log_sigma: encode_f16(&vec![0.0; n]),
+            signal: Default::default(),
         })
         .unwrap()
     }
