@@ -32,6 +32,10 @@ pub async fn run(
         if let Event::Status { job_id } = &*ev {
             if dash.core.registry().job(job_id).is_err() {
                 dash.galleries.remove(job_id);
+                if let Err(e) = dash.sample_rows.forget(job_id) {
+                    // They are swept at the next start, as rows of a job the store no longer has.
+                    tracing::warn!(job = %job_id, "the deleted job's stored sample rows stay until restart: {e}");
+                }
             }
         }
         if let Event::Metrics(m) = &*ev {
