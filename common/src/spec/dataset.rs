@@ -32,7 +32,8 @@ pub struct DatasetSpec {
     pub train_split: Option<PathBuf>,
     pub val_split: Option<PathBuf>,
     pub test_split: Option<PathBuf>,
-    /// KITTI: the sup branch's sparse depth: `velodyne` (projected scans) or `annotated` (depth benchmark PNGs).
+    /// The sup branch's sparse depth: `velodyne` (projected scans) or `annotated` (depth benchmark PNGs; a KITTI
+    /// job that does not set it gets `annotated`, as the paper trains, see `JobSpec::from_toml`).
     pub sparse: SparseKind,
     /// Image file extension of the KITTI tree.
     pub ext: String,

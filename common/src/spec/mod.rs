@@ -195,8 +195,13 @@ impl JobSpec {
         spec.encoder.fold_into(&mut spec.model)?;
         // A `[sup]` or `[sup.augment]` table fills its missing keys from the plain augmentation defaults; the
         // supervised branch's own default differs in one key, so keep it unless the text sets it.
-        if !sets_sup_instance_noise(text) {
+        if !sets_key(text, &["sup", "augment", "instance_noise"]) {
             spec.sup.augment.instance_noise = JobSpec::default().sup.augment.instance_noise;
+        }
+        // A KITTI job trains its sup branch on the annotated depth maps, as the paper does, unless the text
+        // asks for single scans; synthetic jobs keep `velodyne`, what their recorded results used.
+        if spec.dataset.source == DataSource::Kitti && !sets_key(text, &["dataset", "sparse"]) {
+            spec.dataset.sparse = SparseKind::Annotated;
         }
         Ok(spec)
     }
@@ -282,13 +287,14 @@ mod tests;
 
 /// Whether the spec text (already parsed once as a `JobSpec`, so valid TOML) writes
 /// `sup.augment.instance_noise` itself.
-fn sets_sup_instance_noise(text: &str) -> bool {
+/// Whether the spec text sets the key at `path` (tables, then the key).
+fn sets_key(text: &str, path: &[&str]) -> bool {
     let Ok(table) = text.parse::<toml::Table>() else {
         return false;
     };
-    table
-        .get("sup")
-        .and_then(|s| s.get("augment"))
-        .and_then(|a| a.get("instance_noise"))
-        .is_some()
+    let mut at = table.get(path[0]);
+    for key in &path[1..] {
+        at = at.and_then(|v| v.get(key));
+    }
+    at.is_some()
 }

@@ -225,6 +225,28 @@ fn a_sup_table_keeps_the_sup_branch_defaults_it_does_not_set() {
 }
 
 #[test]
+fn a_kitti_job_trains_on_the_annotated_depth_unless_it_asks_for_scans() {
+    let kitti = "[dataset]\nsource = \"kitti\"\nroot = \"k\"\ntrain_split = \"t.txt\"\n";
+    let s = JobSpec::from_toml(kitti).unwrap();
+    assert_eq!(s.dataset.sparse, SparseKind::Annotated);
+    let s = JobSpec::from_toml(&format!("{kitti}sparse = \"velodyne\"\n")).unwrap();
+    assert_eq!(s.dataset.sparse, SparseKind::Velodyne);
+    // Synthetic jobs keep single scans, with or without a [dataset] table.
+    assert_eq!(
+        JobSpec::from_toml("").unwrap().dataset.sparse,
+        SparseKind::Velodyne
+    );
+    let s = JobSpec::from_toml("[dataset]\nwidth = 128\n").unwrap();
+    assert_eq!(s.dataset.sparse, SparseKind::Velodyne);
+    // A stored KITTI spec of either kind reads back as written.
+    for kind in [SparseKind::Velodyne, SparseKind::Annotated] {
+        let mut spec = JobSpec::from_toml(kitti).unwrap();
+        spec.dataset.sparse = kind;
+        assert_eq!(JobSpec::from_toml(&spec.to_toml()).unwrap(), spec);
+    }
+}
+
+#[test]
 fn retention_and_restart_settings_default_and_bound() {
     let s = ScheduleSpec::default();
     assert_eq!(

@@ -1,13 +1,5 @@
-//! What a job needs to run, checked at submission: its messages must fit the gRPC message limit and one
-//! step of each branch must fit the memory a worker is stated to have. A job that can never run is refused
-//! naming the fields to change, instead of being stored, scheduled and failing on its workers.
-//!
-//! The memory of a step is an estimate from the spec, linear in the pixels of a batch: a fixed part (weights,
-//! gradients, Adam's moments, the runtime) that grows with the square of the widest channel multiplier, the
-//! activations the backward pass keeps per pixel of a sample (linear in that multiplier; the unsup branch's
-//! photometric loss over its source views keeps about twice the sup branch's), and, for synthetic data, the
-//! frames a worker renders and keeps in memory. The constants are peak resident sizes of one training step
-//! of `worker bench` on the CPU, rounded up.
+//! What a job needs to run, checked at submission: its messages must fit the gRPC message limit and one step
+//! of each branch must fit the memory a worker is stated to have, so a job that can never run is refused.
 
 use mdd_api::pb::MAX_MESSAGE_BYTES;
 use mdd_common::spec::{Branch, DataSource, JobSpec, SpecError};
@@ -83,6 +75,13 @@ fn width_milli(spec: &JobSpec) -> u64 {
 }
 
 /// The step memory estimate of one branch of a job (saturating: sizes come from a client).
+///
+/// Linear in the pixels of a batch: a fixed part (weights, gradients, Adam's moments, the runtime) that grows
+/// with the square of the widest channel multiplier, the activations the backward pass keeps per pixel of a
+/// sample (linear in that multiplier; the unsup branch's photometric loss over its source views keeps about
+/// twice the sup branch's), and, for synthetic data, the frames a worker renders and keeps in memory. The
+/// constants are generous estimates worked out from the networks' sizes, not measured peaks: where they
+/// refuse a job that does fit, raise `--worker-memory-gib`.
 pub fn step_memory(spec: &JobSpec, branch: Branch) -> StepMemory {
     let (fixed, (a, b)) = match branch {
         Branch::Sup => (FIXED_BYTES_SUP, ACTIVATION_SUP),
