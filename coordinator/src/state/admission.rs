@@ -207,11 +207,12 @@ mod tests {
 
     #[test]
     fn an_exchange_over_the_message_limit_is_refused_naming_the_fields() {
-        // The probe's job: 16 × 1024 × 1024 × 2 maps × 2 bytes = 67,108,864 bytes of maps alone.
+        // The probe's job: 16 × 1024 × 1024 × 2 maps × 2 bytes = 67,108,864 bytes of maps alone, and the
+        // signal mask's bit per pixel, 16 × 1024 × 1024 / 8 bytes.
         let s = spec("[dataset]\nwidth = 1024\nheight = 1024\n[schedule]\nbatch_size = 16\n");
         assert_eq!(
             prediction_message_bytes(&s, 16),
-            Some(67_108_864 + 4096 + 16 * 1024)
+            Some(67_108_864 + 2_097_152 + 4096 + 16 * 1024)
         );
         let e = admit(&s, &Limits::default()).unwrap_err();
         assert_eq!(e.field, "schedule.batch_size");
@@ -261,12 +262,12 @@ mod tests {
 
     #[test]
     fn the_estimate_by_hand() {
-        // 640 × 192 batch 12 at width 1, the KITTI example's unsup branch: 600 MiB + 12 × 122,880 × 4850.
+        // 640 × 192 batch 16 at width 1, the KITTI example's unsup branch: 600 MiB + 16 × 122,880 × 4850.
         let s = JobSpec::from_toml(include_str!("../../../examples/kitti_mutual.toml")).unwrap();
         let m = step_memory(&s, Branch::Unsup);
         assert_eq!(
             (m.fixed, m.activations, m.data),
-            (600 << 20, 12 * 122_880 * 4850, 0)
+            (600 << 20, 16 * 122_880 * 4850, 0)
         );
         // Width 0.5: a quarter of the fixed part, 2100 + 1375 bytes per pixel.
         let half = spec(
