@@ -137,7 +137,11 @@ fn a_corrupted_checkpoint_is_reported_and_the_previous_pair_is_used() {
     // This time the sup worker is the one that dies (the other tests kill or freeze the unsup one).
     let sup = cluster.add_worker("sup").unwrap();
     cluster.add_worker("unsup").unwrap();
-    let id = cluster.submit(&tiny_spec("e2e-corrupt", STEPS, 2)).unwrap();
+    // Every pair is kept, so the rerun's fresh checkpoint of the corrupt pair's step can be downloaded at the end.
+    let spec = tiny_spec("e2e-corrupt", STEPS, 2)
+        .replace("[schedule]\n", "[schedule]\nkeep_checkpoints = 100\n");
+    assert!(spec.contains("keep_checkpoints = 100"));
+    let id = cluster.submit(&spec).unwrap();
     wait_for("two checkpoint pairs", LONG, || {
         pair_step(&cluster, &id).filter(|&s| s >= 4)
     })

@@ -15,7 +15,14 @@ fn get_bytes(cluster: &Cluster, path: &str) -> (String, Vec<u8>) {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(cluster.http).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    write!(s, "GET {path} HTTP/1.0\r\nHost: {}\r\n\r\n", cluster.http).unwrap();
+    // As a logged-in client: the cluster's token as a bearer header.
+    write!(
+        s,
+        "GET {path} HTTP/1.0\r\nHost: {}\r\nAuthorization: Bearer {}\r\n\r\n",
+        cluster.http,
+        mdd_e2e::TEST_TOKEN
+    )
+    .unwrap();
     let mut all = Vec::new();
     s.read_to_end(&mut all).unwrap();
     let split = all

@@ -336,7 +336,8 @@ async fn assigned_worker(cluster: &Cluster, branch: pb::Branch) -> pb::Assignmen
         .unwrap()
         .into_inner()
         .worker_id;
-    for _ in 0..300 {
+    // Up to 30 s: a loaded machine may take a while to schedule.
+    for _ in 0..1500 {
         let r = c
             .heartbeat(pb::HeartbeatRequest {
                 worker_id: id.clone(),

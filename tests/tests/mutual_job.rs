@@ -162,7 +162,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let depth = mdd_common::npy::read_npy(&pred_dir.join("street_depth.npy")).unwrap();
+    let depth = mdd_common::npy::read_npy(&pred_dir.join("street_depth_fullres.npy")).unwrap();
     assert_eq!(depth.shape, vec![100, 150]);
     let values = depth.as_f32().expect("float32 depth");
     assert!(values.iter().all(|d| d.is_finite() && *d > 0.0));

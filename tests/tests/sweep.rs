@@ -62,6 +62,18 @@ fn list(cluster: &Cluster) -> Vec<pb::JobStatus> {
         .jobs
 }
 
+/// One job with its spec (the list leaves specs out).
+fn get(cluster: &Cluster, job_id: &str) -> pb::JobStatus {
+    let mut c = cluster.jobs().unwrap();
+    cluster
+        .rt
+        .block_on(c.get_job(pb::GetJobRequest {
+            job_id: job_id.to_string(),
+        }))
+        .unwrap()
+        .into_inner()
+}
+
 fn job_count(cluster: &Cluster) -> usize {
     list(cluster).len()
 }
@@ -130,7 +142,7 @@ fn one_submission_queues_a_sweep_spread_over_the_pool_and_summarised_per_row() {
         assert_eq!(m.sweep, "e2e-abl");
         assert_eq!(j.name, format!("e2e-abl.{}.s{}", m.row, m.seed));
         members.insert((m.row.clone(), m.seed));
-        let spec = JobSpec::from_toml(&j.spec_toml).unwrap();
+        let spec = JobSpec::from_toml(&get(&cluster, &j.job_id).spec_toml).unwrap();
         assert_eq!(spec.seed, m.seed);
         match m.row.as_str() {
             "D" => {

@@ -211,6 +211,8 @@ fn save_pred_round_trips_and_cityscapes_evaluates() {
         "test",
         "--eval-split",
         "eigen",
+        "--protocol",
+        "dense",
         "--scale",
         "1",
         "--save-pred",
@@ -226,8 +228,8 @@ fn save_pred_round_trips_and_cityscapes_evaluates() {
         "scaled disparities"
     );
     // The saved disparities, evaluated as Monodepth2's saved predictions with the same protocol, give the
-    // checkpoint's metrics (up to the ground truth's storage: the checkpoint path reads the dense PNGs at
-    // 1/256 m steps, gt_depths.npz holds float32).
+    // checkpoint's metrics scored on the same dense ground truth (`--protocol dense`; up to its storage: the
+    // checkpoint path reads the dense PNGs at 1/256 m steps, gt_depths.npz holds float32).
     let gt = data.join("splits").join("synthetic").join("gt_depths.npz");
     let w = json(&worker(&[
         "eval",
