@@ -21,9 +21,11 @@ fn a_coordinator_killed_mid_job_restarts_with_everything_and_workers_reconnect()
     let mut cluster = Cluster::start("3s").unwrap();
     cluster.add_worker("sup").unwrap();
     cluster.add_worker("unsup").unwrap();
-    let id = cluster
-        .submit(&tiny_spec("e2e-coord-crash", STEPS, 2))
-        .unwrap();
+    // Every pair is kept, so the pairs stored before the crash can all be found after it.
+    let spec = tiny_spec("e2e-coord-crash", STEPS, 2)
+        .replace("[schedule]\n", "[schedule]\nkeep_checkpoints = 100\n");
+    assert!(spec.contains("keep_checkpoints = 100"));
+    let id = cluster.submit(&spec).unwrap();
     let first = wait_for("a checkpoint pair", LONG, || {
         pair_step(&cluster, &id).filter(|&s| s >= 2)
     })
