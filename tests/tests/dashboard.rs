@@ -11,7 +11,7 @@
 //!
 //! Without chromium the browser half is skipped with a notice, unless `CI` is set (then it fails).
 
-use mdd_e2e::{http_get, tiny_spec, wait_for, Cluster};
+use mdd_e2e::{get_bytes, http_get, tiny_spec, wait_for, Cluster};
 use prom_text_format_parser::{Scrape, Type};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -87,28 +87,6 @@ fn values(series: &Series, name: &str, want: &[(&str, &str)]) -> Vec<f64> {
 
 fn kind_of(series: &Series, name: &str) -> Option<Type> {
     series.iter().find(|(n, ..)| n == name).map(|(_, k, ..)| *k)
-}
-
-/// `GET path` as bytes, logged in with the cluster's token: (status line and headers, body).
-fn get_bytes(cluster: &Cluster, path: &str) -> (String, Vec<u8>) {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(cluster.http).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.0\r\nHost: {}\r\nAuthorization: Bearer {}\r\n\r\n",
-        cluster.http,
-        mdd_e2e::TEST_TOKEN
-    )
-    .unwrap();
-    let mut all = Vec::new();
-    s.read_to_end(&mut all).unwrap();
-    let split = all
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("an HTTP response");
-    let head = String::from_utf8_lossy(&all[..split]).to_string();
-    (head, all[split + 4..].to_vec())
 }
 
 /// PNG width and height from the IHDR chunk.

@@ -3,35 +3,12 @@
 //! gRPC history has; then the coordinator is killed and started again on the same data dir, and the dashboard
 //! serves the same gallery and the latest row's five pictures, byte for byte.
 
-use mdd_e2e::{http_get, tiny_spec, Cluster};
+use mdd_e2e::{get_bytes, http_get, tiny_spec, Cluster};
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
 const STEPS: u64 = 6;
-
-/// `GET path`: (status line and headers, body bytes).
-fn get_bytes(cluster: &Cluster, path: &str) -> (String, Vec<u8>) {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(cluster.http).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
-    // As a logged-in client: the cluster's token as a bearer header.
-    write!(
-        s,
-        "GET {path} HTTP/1.0\r\nHost: {}\r\nAuthorization: Bearer {}\r\n\r\n",
-        cluster.http,
-        mdd_e2e::TEST_TOKEN
-    )
-    .unwrap();
-    let mut all = Vec::new();
-    s.read_to_end(&mut all).unwrap();
-    let split = all
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .expect("an HTTP response");
-    let head = String::from_utf8_lossy(&all[..split]).to_string();
-    (head, all[split + 4..].to_vec())
-}
 
 /// RFC 4180 records, read here independently of the coordinator's writer: fields split at commas outside
 /// quotes, `""` inside quotes is a quote, records end at CRLF.
