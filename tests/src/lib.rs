@@ -6,6 +6,7 @@
 
 pub mod cdp;
 pub mod deploy;
+pub mod fake_worker;
 
 use anyhow::{bail, Context};
 use mdd_api::auth::{with_token, AuthChannel, Token, TOKEN_ENV, TOKEN_FILE_ENV};

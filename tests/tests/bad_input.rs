@@ -6,11 +6,10 @@
 use mdd_api::codec::encode_f16;
 use mdd_api::pb;
 use mdd_api::pb::worker_service_client::WorkerServiceClient;
+use mdd_e2e::fake_worker::{register_until_assigned, registration, WorkerClient};
 use mdd_e2e::{test_token, Cluster};
 use std::time::Duration;
 use tonic::Code;
-
-type Client = WorkerServiceClient<mdd_api::auth::AuthChannel>;
 
 fn spec(name: &str) -> String {
     format!(
@@ -18,7 +17,7 @@ fn spec(name: &str) -> String {
     )
 }
 
-async fn client(url: String) -> Client {
+async fn client(url: String) -> WorkerClient {
     let ch = tonic::transport::Endpoint::from_shared(url)
         .unwrap()
         .connect()
@@ -27,41 +26,6 @@ async fn client(url: String) -> Client {
     WorkerServiceClient::new(mdd_api::auth::with_token(ch, Some(test_token())))
         .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(pb::MAX_MESSAGE_BYTES)
-}
-
-/// Register a fake worker of `branch`.
-async fn register(c: &mut Client, branch: pb::Branch) -> String {
-    c.register(pb::RegisterRequest {
-        branch: branch as i32,
-        device: "fake".into(),
-        version: "test".into(),
-        hostname: "localhost".into(),
-        threads: 1,
-    })
-    .await
-    .unwrap()
-    .into_inner()
-    .worker_id
-}
-
-/// Heartbeat until the worker is assigned.
-async fn assigned(c: &mut Client, id: String) -> pb::Assignment {
-    for _ in 0..200 {
-        let r = c
-            .heartbeat(pb::HeartbeatRequest {
-                worker_id: id.clone(),
-                assignment_id: String::new(),
-                step: 0,
-            })
-            .await
-            .unwrap()
-            .into_inner();
-        if let Some(pb::heartbeat_response::Action::Assign(a)) = r.action {
-            return a;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    panic!("never assigned")
 }
 
 fn maps(step: u64, b: u32, h: u32, w: u32, value: f32) -> pb::Prediction {
@@ -79,7 +43,7 @@ fn maps(step: u64, b: u32, h: u32, w: u32, value: f32) -> pb::Prediction {
     }
 }
 
-async fn exchange(c: &mut Client, a: &pb::Assignment, p: pb::Prediction) -> tonic::Status {
+async fn exchange(c: &mut WorkerClient, a: &pb::Assignment, p: pb::Prediction) -> tonic::Status {
     c.exchange(pb::ExchangeRequest {
         job_id: a.job_id.clone(),
         assignment_id: a.assignment_id.clone(),
@@ -130,10 +94,11 @@ fn bad_exchanges_and_uploads_are_refused_and_change_nothing() {
     cluster.rt.block_on(async {
         let mut sup = client(url.clone()).await;
         let mut unsup = client(url.clone()).await;
-        let sup_id = register(&mut sup, pb::Branch::Sup).await;
-        let unsup_id = register(&mut unsup, pb::Branch::Unsup).await;
-        let a = assigned(&mut sup, sup_id).await;
-        let b = assigned(&mut unsup, unsup_id).await;
+        let (a, b) = tokio::join!(
+            register_until_assigned(&mut sup, registration(pb::Branch::Sup)),
+            register_until_assigned(&mut unsup, registration(pb::Branch::Unsup))
+        );
+        let ((_, a), (_, b)) = (a.unwrap(), b.unwrap());
         assert_eq!(a.job_id, job);
 
         // A step the job is not at.

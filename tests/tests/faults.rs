@@ -248,33 +248,11 @@ fn a_worker_dying_mid_upload_leaves_nothing_and_the_job_resumes_from_the_previou
             let mut w = pb::worker_service_client::WorkerServiceClient::new(
                 mdd_api::auth::with_token(ch, Some(token)),
             );
-            let worker_id = w
-                .register(pb::RegisterRequest {
-                    branch: pb::Branch::Sup as i32,
-                    device: "cpu".into(),
-                    version: "stand-in".into(),
-                    hostname: "test".into(),
-                    threads: 1,
-                })
-                .await?
-                .into_inner()
-                .worker_id;
-            let start = std::time::Instant::now();
-            let assignment = loop {
-                let beat = w
-                    .heartbeat(pb::HeartbeatRequest {
-                        worker_id: worker_id.clone(),
-                        assignment_id: String::new(),
-                        step: 0,
-                    })
-                    .await?
-                    .into_inner();
-                if let Some(pb::heartbeat_response::Action::Assign(a)) = beat.action {
-                    break a;
-                }
-                anyhow::ensure!(start.elapsed() < Duration::from_secs(30), "no assignment");
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            };
+            let (_, assignment) = mdd_e2e::fake_worker::register_until_assigned(
+                &mut w,
+                mdd_e2e::fake_worker::registration(pb::Branch::Sup),
+            )
+            .await?;
             let (tx, rx) = tokio::sync::mpsc::channel(4);
             const SIZE: usize = 4 << 20;
             tx.send(pb::UploadCheckpointRequest {

@@ -6,6 +6,9 @@
 use mdd_api::auth::with_token;
 use mdd_api::pb;
 use mdd_api::pb::worker_service_client::WorkerServiceClient;
+use mdd_e2e::fake_worker::{
+    keep_heartbeating, register_until_assigned, registration, WorkerClient,
+};
 use mdd_e2e::{http_get, test_token, Cluster, Setup};
 use std::io::Read;
 use std::net::TcpStream;
@@ -318,57 +321,38 @@ fn health_answers_without_the_token_and_reflection_speaks_v1alpha() {
     assert!(v1.iter().any(|n| n == "mdd.v1.JobService"), "{v1:?}");
 }
 
-type Worker = WorkerServiceClient<mdd_api::auth::AuthChannel>;
-
-/// A fake worker of `branch` registered and heartbeating until the job is assigned to it.
-async fn assigned_worker(cluster: &Cluster, branch: pb::Branch) -> pb::Assignment {
+/// A fake worker of `branch`, assigned a job and heartbeating for it until the returned task is aborted.
+async fn assigned_worker(
+    cluster: &Cluster,
+    branch: pb::Branch,
+) -> (pb::Assignment, tokio::task::JoinHandle<()>) {
     let ch = cluster.endpoint().unwrap().connect().await.unwrap();
-    let mut c: Worker = WorkerServiceClient::new(with_token(ch, Some(test_token())));
-    let id = c
-        .register(pb::RegisterRequest {
-            branch: branch as i32,
-            device: "fake".into(),
-            version: "test".into(),
-            hostname: "localhost".into(),
-            threads: 1,
-        })
+    let mut c: WorkerClient = WorkerServiceClient::new(with_token(ch, Some(test_token())));
+    let (id, a) = register_until_assigned(&mut c, registration(branch))
         .await
-        .unwrap()
-        .into_inner()
-        .worker_id;
-    // Up to 30 s: a loaded machine may take a while to schedule.
-    for _ in 0..1500 {
-        let r = c
-            .heartbeat(pb::HeartbeatRequest {
-                worker_id: id.clone(),
-                assignment_id: String::new(),
-                step: 0,
-            })
-            .await
-            .unwrap()
-            .into_inner();
-        if let Some(pb::heartbeat_response::Action::Assign(a)) = r.action {
-            return a;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    panic!("never assigned")
+        .unwrap();
+    let alive = keep_heartbeating(c, id, &a);
+    (a, alive)
 }
 
 #[test]
 fn a_job_whose_workers_keep_dying_fails_after_its_restart_limit() {
-    // Heartbeat timeout 1 s: a worker that goes silent is lost at once.
-    let cluster = start(&[]);
+    // Heartbeat timeout 2 s: a worker that goes silent is lost soon.
+    let cluster = Cluster::start("2s").unwrap();
     let spec = "name = \"crashy\"\nkind = \"mutual\"\n[dataset]\nwidth = 64\nheight = 64\n[schedule]\nsteps = 4\nbatch_size = 1\nmax_restarts = 1\n";
     let id = cluster.submit(spec).unwrap();
     // Run 1, then run 2 (the one restart allowed): each time both workers die (go silent).
     for run in 1..=2 {
-        let (sup, unsup) = cluster.rt.block_on(async {
+        // Both heartbeat until both are assigned (one going silent first would pause the run before the
+        // other is told of it), then both go silent together.
+        let ((sup, sup_alive), (unsup, unsup_alive)) = cluster.rt.block_on(async {
             tokio::join!(
                 assigned_worker(&cluster, pb::Branch::Sup),
                 assigned_worker(&cluster, pb::Branch::Unsup)
             )
         });
+        sup_alive.abort();
+        unsup_alive.abort();
         assert_eq!(sup.job_id, id);
         assert_eq!(unsup.job_id, id);
         let want = if run == 1 {

@@ -6,12 +6,10 @@
 use mdd_api::auth::with_token;
 use mdd_api::pb;
 use mdd_api::pb::worker_service_client::WorkerServiceClient;
+use mdd_e2e::fake_worker::{register_until_assigned, registration, WorkerClient};
 use mdd_e2e::{http_get, test_token, Cluster};
 use std::io::Write;
-use std::time::Duration;
 use tonic::Code;
-
-type Client = WorkerServiceClient<mdd_api::auth::AuthChannel>;
 
 /// A PNG whose header says `width × height` 8-bit grey and whose IDAT inflates to all of it (zeros).
 fn png_bomb(width: u32, height: u32) -> Vec<u8> {
@@ -76,43 +74,21 @@ fn a_workers_reports_are_bounded_before_they_are_stored() {
         .submit("name = \"reports\"\nkind = \"sup_only\"\n[dataset]\nwidth = 64\nheight = 64\n[schedule]\nsteps = 5\nbatch_size = 1\n")
         .unwrap();
     let endpoint = cluster.endpoint().unwrap();
-    let (mut c, a): (Client, pb::Assignment) = cluster.rt.block_on(async {
+    let (mut c, a): (WorkerClient, pb::Assignment) = cluster.rt.block_on(async {
         let ch = endpoint.connect().await.unwrap();
         let mut c = WorkerServiceClient::new(with_token(ch, Some(test_token())))
             .max_decoding_message_size(pb::MAX_MESSAGE_BYTES)
             .max_encoding_message_size(pb::MAX_MESSAGE_BYTES);
-        let worker_id = c
-            .register(pb::RegisterRequest {
-                branch: pb::Branch::Sup as i32,
-                device: "fake".into(),
-                version: "test".into(),
-                hostname: "h".repeat(100_000),
-                threads: 1,
-            })
-            .await
-            .unwrap()
-            .into_inner()
-            .worker_id;
-        for _ in 0..300 {
-            let r = c
-                .heartbeat(pb::HeartbeatRequest {
-                    worker_id: worker_id.clone(),
-                    assignment_id: String::new(),
-                    step: 0,
-                })
-                .await
-                .unwrap()
-                .into_inner();
-            if let Some(pb::heartbeat_response::Action::Assign(a)) = r.action {
-                return (c, a);
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        panic!("never assigned")
+        let request = pb::RegisterRequest {
+            hostname: "h".repeat(100_000),
+            ..registration(pb::Branch::Sup)
+        };
+        let (_, a) = register_until_assigned(&mut c, request).await.unwrap();
+        (c, a)
     });
     assert_eq!(a.job_id, id);
     let report =
-        |c: &mut Client, p: pb::MetricPoint, png: Vec<u8>, maps: Option<pb::Prediction>| {
+        |c: &mut WorkerClient, p: pb::MetricPoint, png: Vec<u8>, maps: Option<pb::Prediction>| {
             cluster
                 .rt
                 .block_on(c.report_metrics(pb::ReportMetricsRequest {
