@@ -142,6 +142,26 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     assert!(m.abs_rel.is_finite() && m.abs_rel > 0.0, "{m:?}");
     assert!((0.0..=1.0).contains(&m.a1), "{m:?}");
 
+    // Monodepth2's files hold only a network of Monodepth2's shape: this narrow one is refused, naming why,
+    // and nothing is written (the full-width export is `monodepth2_export.rs`).
+    let m2 = cluster.dir.path().join("monodepth2");
+    let out = cluster
+        .cli(&[
+            "export",
+            &id,
+            "--branch",
+            "unsup",
+            "--format",
+            "monodepth2",
+            "-o",
+            m2.to_str().unwrap(),
+        ])
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{said}");
+    assert!(said.contains("model.encoder_width = 0.125"), "{said}");
+    assert!(!m2.join("encoder.pth").exists(), "{said}");
+
     // And `worker predict` turns the exported file into depth maps for an image of another size.
     let img = cluster.dir.path().join("street.png");
     let ramp: Vec<f32> = (0..150 * 100).map(|i| 1.0 + (i % 150) as f32).collect();
