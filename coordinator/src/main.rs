@@ -159,7 +159,7 @@ struct ServeArgs {
     data_dir: PathBuf,
     /// Dataset and weight paths of job specs must resolve (symlinks followed) under one of these directories
     /// (repeatable); without it, under the working directory. In the environment: paths separated by ':'.
-    #[arg(long = "data-root", env = "MDD_DATA_ROOTS", value_delimiter = ':')]
+    #[arg(long = "data-root", env = "MDD_DATA_ROOT", value_delimiter = ':')]
     data_roots: Vec<PathBuf>,
     /// Accept dataset and weight paths anywhere this machine can read (no confinement; only on a machine you
     /// alone use: a job can then name any file).
