@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # One-shot GPU check: builds the CUDA worker (bench/README.md, GPU build), compares every custom op and two
 # training steps of each branch on the device with the CPU (`worker bench --check`, tolerances in its table),
-# times inference and both steps at 640x192 batch 12 with candle and with PyTorch on the same device, times one
-# prediction exchange of that size on loopback, and prints one table.
+# times inference and both steps at 640x192 batch 12 with candle and with PyTorch on the same device, times the
+# copy of a step's exchanged maps to the host (f16, rounded on the device) and one prediction exchange of that
+# size on loopback, and prints one table.
 #
 #   bash bench/gpu_check.sh                  on a GPU machine (nvcc 13.0 on PATH, CUDA_HOME, CUDA_COMPUTE_CAP)
 #   DEVICE=cpu ONLY=small BATCH=2 ITERS=1 WORKER=target/debug/worker COORDINATOR=target/debug/coordinator \
@@ -60,6 +61,7 @@ awk -v device="$device" -v status="$status" '
     ms = $NF; name = $0; sub(/[ \t]+[^ \t]+[ \t]*$/, "", name)
     if (file == 2) { order[++n] = name; candle[name] = ms } else { torch[name] = ms }
     if (name ~ / step$/ && file == 2) step[name] = ms
+    if (name ~ / exchange copy$/ && file == 2) { cfg = name; sub(/ exchange copy$/, "", cfg); copy[cfg] = ms }
     next
   }
   file == 4 && /median/ { match($0, /median [0-9.]+/); exch = substr($0, RSTART + 7, RLENGTH - 7) }
@@ -73,8 +75,12 @@ awk -v device="$device" -v status="$status" '
     }
     if (exch != "") {
       printf "%-40s %12s\n", "exchange (loopback, median)", exch
-      for (i = 1; i <= n; i++) if (order[i] in step)
-        printf "%-40s %11.1f%%\n", "exchange share, " order[i], 100 * exch / (exch + step[order[i]])
+      # The share of a step with its exchange: the loopback round trip plus the copy of the maps to the host (the
+      # copy is inside the step time).
+      for (i = 1; i <= n; i++) if (order[i] in step) {
+        cfg = order[i]; sub(/ (sup|unsup) step$/, "", cfg)
+        printf "%-40s %11.1f%%\n", "exchange share, " order[i], 100 * (exch + copy[cfg]) / (exch + step[order[i]])
+      }
     }
     printf "%-40s %12s\n", "check (" device " vs cpu)", passed + 0 "/" total + 0 " ok"
     if (status != 0) print "# the check FAILED: see " ARGV[1]

@@ -73,4 +73,15 @@ fn the_gpu_check_script_runs_dry_on_the_cpu_and_prints_its_table() {
             .unwrap_or_else(|_| panic!("{line}"));
         assert!(v.is_finite() && v > 0.0, "{line}");
     }
+    // The copy of the exchanged maps to the host: timed (a few microseconds at this size, so maybe 0.000).
+    let copy = table
+        .lines()
+        .find(|l| l.starts_with("128x64 b1 e0.25 d0.5 exchange copy"))
+        .unwrap_or_else(|| panic!("no exchange copy in\n{table}"));
+    let ms: f64 = copy
+        .split_whitespace()
+        .nth(6)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{copy}"));
+    assert!(ms.is_finite() && ms >= 0.0, "{copy}");
 }

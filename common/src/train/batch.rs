@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use candle_core::Tensor;
 
+use super::exchange_copy::map_to_host;
 use super::{frames_for, BranchTrainer, TrainError, DTYPE};
 use crate::data::{augment, FrameId, Sample, Side};
 use crate::geometry::{invert_intrinsics, mats_to_tensor, stereo_transform};
@@ -174,8 +175,8 @@ impl BranchTrainer {
         log_sigma: &Tensor,
         signal: &[bool],
     ) -> Result<Prediction, TrainError> {
-        let mut d: Vec<f32> = depth.detach().flatten_all()?.to_vec1()?;
-        let mut s: Vec<f32> = log_sigma.detach().flatten_all()?.to_vec1()?;
+        let mut d = map_to_host(depth)?;
+        let mut s = map_to_host(log_sigma)?;
         flip_maps(&mut d, &batch.flipped, batch.h, batch.w);
         flip_maps(&mut s, &batch.flipped, batch.h, batch.w);
         let signal = if signal.is_empty() {

@@ -1,5 +1,5 @@
-//! `worker bench`: release-build timings of one branch (inference, sup step, unsup step) and of the
-//! bilinear sampler, printed in the same format as `bench/pytorch_bench.py`.
+//! `worker bench`: release-build timings of one branch (inference, sup step, unsup step, the copy of its
+//! exchanged maps to the host) and of the bilinear sampler, printed in the same format as `bench/pytorch_bench.py`.
 
 use std::time::Instant;
 
@@ -9,7 +9,7 @@ use mdd_common::data::{Dataset, Sample};
 use mdd_common::job::open_job_data;
 use mdd_common::ops::sample_bilinear;
 use mdd_common::spec::{Branch, JobSpec};
-use mdd_common::train::BranchTrainer;
+use mdd_common::train::{map_to_host, BranchTrainer};
 
 mod check;
 mod loader;
@@ -189,6 +189,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             })?;
             println!("{:<34} {:>10.1}", format!("{label} {branch} step"), ms);
         }
+        // What a step spends getting its two exchanged maps (depth and log σ, full resolution) to the host in
+        // the wire's f16: on a GPU rounded on the device, then copied (part of each step above).
+        let depth = Tensor::rand(1f32, 80f32, (c.batch, 1, c.height, c.width), &dev)?;
+        let log_sigma = Tensor::rand(-3f32, 1f32, (c.batch, 1, c.height, c.width), &dev)?;
+        let ms = time(args.iters * 4, || {
+            map_to_host(&depth)?;
+            map_to_host(&log_sigma)?;
+            Ok(())
+        })?;
+        println!("{:<34} {:>10.3}", format!("{label} exchange copy"), ms);
     }
     if args.only == "all" || args.only == "sampler" {
         let (b, ch, h, w) = (12, 3, 192, 640);
