@@ -1,6 +1,7 @@
 //! The method: the networks and the differentiable ops candle lacks, geometry, losses, metrics and the
 //! evaluation protocol, data, the job spec, checkpoints and the branch trainer. Nothing here knows the wire.
 
+pub mod allocator;
 pub mod checkpoint;
 pub mod data;
 pub mod elementwise_pool;

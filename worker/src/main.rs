@@ -42,6 +42,8 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     // Before any thread starts: candle's element-wise pool would spin against rayon's.
     let candle_on_caller = mdd_common::elementwise_pool::keep_candle_elementwise_on_caller();
+    // Before any thread allocates: every step's buffers are reused instead of mapped and faulted in again.
+    let allocator = mdd_common::allocator::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -54,6 +56,10 @@ fn main() -> anyhow::Result<()> {
             "CANDLE_NUM_THREADS=1: candle's element-wise ops run on the calling thread"
         );
     }
+    tracing::debug!(
+        ?allocator,
+        "allocator: large blocks from the heap, freed memory kept"
+    );
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Synth(args)) => commands::synth::run(&args),
