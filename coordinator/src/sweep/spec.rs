@@ -732,6 +732,54 @@ distill_variant = "ut"
         assert_eq!((all.distill_warmup, all.distill_ramp), (40, 20));
     }
 
+    #[test]
+    fn the_kitti_like_tables_share_the_base_m_and_the_chosen_distillation() {
+        use mdd_common::spec::{DistillError, EvalProtocol, JobKind};
+        let m =
+            Sweep::from_toml(include_str!("../../../benchmarks/filter_m_kitti.toml"), &[]).unwrap();
+        let t4 =
+            Sweep::from_toml(include_str!("../../../benchmarks/table4_kitti.toml"), &[]).unwrap();
+        let parts = Sweep::from_toml(
+            include_str!("../../../benchmarks/components_kitti.toml"),
+            &[],
+        )
+        .unwrap();
+        let of = |s: &Sweep, row: &str| {
+            s.jobs
+                .iter()
+                .find(|j| j.member.row == row)
+                .unwrap()
+                .spec
+                .clone()
+        };
+        let chosen = |l: &mdd_common::spec::LossSpec| {
+            l.distill_error == DistillError::Relative
+                && l.distill_signal_mask
+                && l.distill_relative_confidence
+                && (l.distill_warmup, l.distill_ramp) == (40, 20)
+        };
+        // M is chosen with the chosen distillation on the same data, scored on the validation drive's protocol.
+        let m10 = of(&m, "M10");
+        assert!(chosen(&m10.loss) && m10.loss.filter_m == 10.0);
+        assert_eq!(of(&m, "M0_3").loss.filter_m, 0.3);
+        // Table 4: the same data as the M sweep, 600 steps, 3 seeds, M = 10; UW plain, the chosen row not.
+        let uw = of(&t4, "DMN_UW");
+        let best = of(&t4, "DMN_chosen");
+        assert_eq!(uw.dataset, m10.dataset);
+        assert_eq!(uw.eval.protocol, EvalProtocol::Kitti);
+        assert_eq!((uw.schedule.steps, t4.jobs.len()), (600, 12));
+        assert!(!chosen(&uw.loss) && uw.loss.filter_m == 10.0);
+        assert!(chosen(&best.loss) && best.loss.filter_m == 10.0);
+        assert_eq!(of(&t4, "sup_only").kind, JobKind::SupOnly);
+        // The components: the chosen distillation, D without M and N, N without distillation.
+        let d = of(&parts, "D");
+        assert_eq!(d.dataset, uw.dataset);
+        assert_eq!(d.schedule, uw.schedule);
+        assert!(chosen(&d.loss) && !d.loss.unprojected_filtering && !d.sup.augment.instance_noise);
+        assert!(!of(&parts, "N").loss.distill);
+        assert!(of(&parts, "D+M").loss.unprojected_filtering);
+    }
+
     fn result(row: &str, seed: u64, branch: &str, abs_rel: f64, a1: f64) -> MemberResult {
         MemberResult {
             row: row.into(),
