@@ -6,8 +6,10 @@
 //! 4 KiB page of them again; freed memory at the top of the heap is also trimmed back. [`keep_freed_memory`]
 //! turns both off: large blocks come from the one main heap like small ones, on every thread, and freed pages
 //! stay mapped for reuse.
-//! Measured with `worker bench` (2 threads, 640×192): inference 304 → 229 ms at b1 and 1331 → 1010 ms at b4,
-//! the sup step 1260 → 921 ms (b1) and 4231 → 3945 ms (b4), for 2–3 % more peak RSS.
+//! Measured with `worker bench` (2 threads, 640×192; before: one run, after: the median of three rounds of
+//! `bench/side_by_side.sh`): inference 304 → 244 ms at b1 and 1331 → 973 ms at b4, the sup step 1260 → 994 ms
+//! and 4231 → 3501 ms, the unsup step 2441 → 1878 ms and 8081 → 7081 ms; peak RSS 1.18 → 1.10 GiB (b1) and
+//! 2.93 → 2.75 GiB (b4): one arena holds less than one per thread did.
 
 /// Limits a process that trains sets for glibc's allocator.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
