@@ -540,6 +540,22 @@ impl Cluster {
         })
     }
 
+    /// `coordinator export JOB --branch BRANCH [--format FORMAT] -o OUTPUT` against this cluster.
+    pub fn export(
+        &self,
+        job: &str,
+        branch: &str,
+        format: Option<&str>,
+        output: &Path,
+    ) -> anyhow::Result<std::process::Output> {
+        let output = output.to_str().context("a non-UTF-8 export path")?;
+        let mut args = vec!["export", job, "--branch", branch, "-o", output];
+        if let Some(f) = format {
+            args.extend(["--format", f]);
+        }
+        self.cli(&args)
+    }
+
     /// The services the coordinator lists through gRPC server reflection.
     pub fn reflected_services(&self) -> anyhow::Result<Vec<String>> {
         use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;

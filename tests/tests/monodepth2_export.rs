@@ -42,16 +42,7 @@ fn exported_model_folders_initialise_a_trainer_that_predicts_the_same_depth() {
     for branch in [Branch::Sup, Branch::Unsup] {
         let dir = cluster.dir.path().join(format!("m2-{branch}"));
         let out = cluster
-            .cli(&[
-                "export",
-                &id,
-                "--branch",
-                &branch.to_string(),
-                "--format",
-                "monodepth2",
-                "-o",
-                dir.to_str().unwrap(),
-            ])
+            .export(&id, &branch.to_string(), Some("monodepth2"), &dir)
             .unwrap();
         let said = String::from_utf8_lossy(&out.stdout);
         assert!(

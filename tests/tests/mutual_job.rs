@@ -117,16 +117,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
 
     // The exported unsup model predicts depth on the test list.
     let model = cluster.dir.path().join("model.safetensors");
-    let out = cluster
-        .cli(&[
-            "export",
-            &id,
-            "--branch",
-            "unsup",
-            "-o",
-            model.to_str().unwrap(),
-        ])
-        .unwrap();
+    let out = cluster.export(&id, "unsup", None, &model).unwrap();
     assert!(
         out.status.success(),
         "{}",
@@ -146,16 +137,7 @@ fn a_mutual_job_trains_both_branches_through_the_coordinator() {
     // and nothing is written (the full-width export is `monodepth2_export.rs`).
     let m2 = cluster.dir.path().join("monodepth2");
     let out = cluster
-        .cli(&[
-            "export",
-            &id,
-            "--branch",
-            "unsup",
-            "--format",
-            "monodepth2",
-            "-o",
-            m2.to_str().unwrap(),
-        ])
+        .export(&id, "unsup", Some("monodepth2"), &m2)
         .unwrap();
     let said = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{said}");

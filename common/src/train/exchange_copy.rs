@@ -11,11 +11,11 @@ use half::slice::HalfFloatSliceExt;
 
 /// The values of `t` (any shape, row-major) on the host, as the exchange will send them.
 pub fn map_to_host(t: &Tensor) -> candle_core::Result<Vec<f32>> {
-    let flat = t.detach().flatten_all()?;
-    if flat.device().is_cpu() {
-        return flat.to_dtype(DType::F32)?.to_vec1();
+    let t = t.detach();
+    if t.device().is_cpu() {
+        return t.flatten_all()?.to_vec1();
     }
-    halves_to_host(&flat)
+    halves_to_host(&t)
 }
 
 /// The device-side path of [`map_to_host`] on any device: rounded to f16 where `t` lives, copied, widened.
