@@ -734,7 +734,7 @@ distill_variant = "ut"
 
     #[test]
     fn the_kitti_like_tables_share_the_base_m_and_the_chosen_distillation() {
-        use mdd_common::spec::{DistillError, EvalProtocol, JobKind};
+        use mdd_common::spec::{DistillError, DistillVariant, EvalProtocol, JobKind};
         let m =
             Sweep::from_toml(include_str!("../../../benchmarks/filter_m_kitti.toml"), &[]).unwrap();
         let t4 =
@@ -778,6 +778,30 @@ distill_variant = "ut"
         assert!(chosen(&d.loss) && !d.loss.unprojected_filtering && !d.sup.augment.instance_noise);
         assert!(!of(&parts, "N").loss.distill);
         assert!(of(&parts, "D+M").loss.unprojected_filtering);
+        // Table 3: UT and UWT on the same base as Table 4's UW rows, each plain and with the chosen options.
+        let t3 =
+            Sweep::from_toml(include_str!("../../../benchmarks/table3_kitti.toml"), &[]).unwrap();
+        assert_eq!(t3.jobs.len(), 12);
+        for (row, variant, with_chosen) in [
+            ("UT_plain", DistillVariant::Ut, false),
+            ("UWT_plain", DistillVariant::Uwt, false),
+            ("UT_chosen", DistillVariant::Ut, true),
+            ("UWT_chosen", DistillVariant::Uwt, true),
+        ] {
+            let spec = of(&t3, row);
+            assert_eq!(spec.dataset, uw.dataset, "{row}");
+            assert_eq!(spec.schedule, uw.schedule, "{row}");
+            assert_eq!(spec.eval, uw.eval, "{row}");
+            assert_eq!(spec.loss.distill_variant, variant, "{row}");
+            assert_eq!(chosen(&spec.loss), with_chosen, "{row}");
+            assert_eq!(spec.loss.filter_m, 10.0, "{row}");
+            let table4_twin = if with_chosen { &best } else { &uw };
+            let same_but_variant = mdd_common::spec::LossSpec {
+                distill_variant: table4_twin.loss.distill_variant,
+                ..spec.loss.clone()
+            };
+            assert_eq!(&same_but_variant, &table4_twin.loss, "{row}");
+        }
     }
 
     fn result(row: &str, seed: u64, branch: &str, abs_rel: f64, a1: f64) -> MemberResult {
