@@ -2,8 +2,7 @@
 //! `Conv3x3`), optional bias and optional fused ELU (Monodepth2's `ConvBlock`).
 //!
 //! On the CPU in f32/f64 it is a candle custom op with hand-written kernels (`conv2d_cpu`:
-//! im2col + GEMM forward, GEMM backward with col2im for the input gradient; `conv3x3_direct` for the
-//! forward and input gradient of 3×3 convolutions with at most 4 output channels); elsewhere it falls
+//! im2col + GEMM forward, GEMM backward with col2im for the input gradient); elsewhere it falls
 //! back to [`conv2d_composite`], built from candle's `conv2d`, which is also the test oracle.
 
 use super::conv2d_cpu::{self, ConvGeometry};

@@ -8,10 +8,8 @@
 //! Padding reads zeros, or with `reflect` mirrors the index without repeating the border pixel
 //! (PyTorch `ReflectionPad2d`). A 1×1 stride-1 convolution without padding uses the input
 //! itself as `col_b`; the others build `col_b` by tiles of output rows small enough to stay in the
-//! L2 cache, one rayon task per tile with a buffer per worker thread. 3×3 stride-1 padding-1
-//! convolutions with at most 4 output channels go to the direct kernels of `conv3x3_direct` instead.
+//! L2 cache, one rayon task per tile with a buffer per worker thread.
 
-use super::conv3x3_direct;
 use super::cpu_kernel::Real;
 use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
@@ -55,7 +53,7 @@ impl ConvGeometry {
 
 /// Source index of padded position `i − pad` along an axis of `n`, or `None` for a zero.
 #[inline]
-pub(crate) fn source_index(i: usize, pad: usize, n: usize, reflect: bool) -> Option<usize> {
+fn source_index(i: usize, pad: usize, n: usize, reflect: bool) -> Option<usize> {
     let j = i as isize - pad as isize;
     if j >= 0 && (j as usize) < n {
         Some(j as usize)
@@ -219,8 +217,7 @@ fn for_each_pointwise<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usiz
 }
 
 /// Forward: `x` `[b, ci, h, w]`, `w` `[co, ci, kh, kw]`, optional bias `[co]`, to
-/// `[b, co, ho, wo]`; with `elu`, ELU(α = 1) of the result. By the direct kernel (`conv3x3_direct`)
-/// where it applies, im2col + GEMM elsewhere.
+/// `[b, co, ho, wo]`; with `elu`, ELU(α = 1) of the result.
 pub(crate) fn forward<T: Real>(
     x: &[T],
     w: &[T],
@@ -228,19 +225,6 @@ pub(crate) fn forward<T: Real>(
     g: &ConvGeometry,
     elu: bool,
 ) -> Vec<T> {
-    let mut out = if g.p() > 0 && g.co > 0 && conv3x3_direct::applies(g) {
-        conv3x3_direct::forward(x, w, bias, g)
-    } else {
-        forward_gemm(x, w, bias, g)
-    };
-    if elu {
-        elu_in_place(&mut out);
-    }
-    out
-}
-
-/// The forward by im2col + GEMM (before the activation).
-fn forward_gemm<T: Real>(x: &[T], w: &[T], bias: Option<&[T]>, g: &ConvGeometry) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     let mut out = vec![T::ZERO; g.b * g.co * p];
     if p == 0 || g.co == 0 {
@@ -266,18 +250,16 @@ fn forward_gemm<T: Real>(x: &[T], w: &[T], bias: Option<&[T]>, g: &ConvGeometry)
             );
         });
     }
-    out
-}
-
-/// ELU(α = 1) of every value.
-fn elu_in_place<T: Real>(out: &mut [T]) {
-    out.par_chunks_mut(1 << 14).for_each(|c| {
-        for v in c {
-            if *v <= T::ZERO {
-                *v = v.exp_m1();
+    if elu {
+        out.par_chunks_mut(1 << 14).for_each(|c| {
+            for v in c {
+                if *v <= T::ZERO {
+                    *v = v.exp_m1();
+                }
             }
-        }
-    });
+        });
+    }
+    out
 }
 
 /// Output rows per im2col tile: about 256 KiB of f32 columns, so that a tile stays in the core's L2
@@ -373,19 +355,9 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
     out
 }
 
-/// Weight gradient `[co, ci, kh, kw]`: by the direct kernel (`conv3x3_direct`) where it applies, else
-/// [`grad_weight_gemm`].
+/// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows
+/// in parallel (each task accumulates its own partial sum; the partials are added at the end).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
-    if g.p() > 0 && conv3x3_direct::applies(g) {
-        conv3x3_direct::grad_weight(x, grad, g)
-    } else {
-        grad_weight_gemm(x, grad, g)
-    }
-}
-
-/// The weight gradient `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows in parallel (each
-/// task accumulates its own partial sum; the partials are added at the end).
-fn grad_weight_gemm<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     if p == 0 {
         return vec![T::ZERO; g.co * k];
@@ -456,18 +428,8 @@ fn grad_weight_gemm<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     dw
 }
 
-/// Input gradient `[b, ci, h, w]`: by the direct kernel (`conv3x3_direct`) where it applies, else
-/// [`grad_input_gemm`].
+/// Input gradient `[b, ci, h, w]` = `col2im(Wᵀ · dY_b)` per batch element.
 pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
-    if g.p() > 0 && conv3x3_direct::applies(g) {
-        conv3x3_direct::grad_input(w, grad, g)
-    } else {
-        grad_input_gemm(w, grad, g)
-    }
-}
-
-/// The input gradient `col2im(Wᵀ · dY_b)` per batch element.
-fn grad_input_gemm<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let (k, p, in_b) = (g.k(), g.p(), g.ci * g.in_plane());
     let mut dx = vec![T::ZERO; g.b * in_b];
     if p == 0 {
@@ -553,65 +515,6 @@ mod tests {
             .map(|i| source_index(i, 2, 4, true).unwrap())
             .collect();
         assert_eq!(refl, [2, 1, 0, 1, 2, 3, 2, 1]);
-    }
-
-    /// The direct 3×3 kernel and im2col + GEMM agree on the forward and both gradients, for both
-    /// paddings, widths that are and are not multiples of the vector width, and channel counts that do and
-    /// do not fill the kernel's blocks of 4.
-    #[test]
-    fn the_direct_kernel_matches_im2col_and_gemm() {
-        for (b, ci, h, w, co, reflect) in [
-            (2, 3, 5, 7, 4, true),
-            (1, 5, 6, 24, 6, false),
-            (1, 16, 9, 40, 16, true),
-            (2, 2, 3, 53, 1, false),
-            (1, 7, 4, 17, 9, true),
-        ] {
-            let g = ConvGeometry {
-                b,
-                ci,
-                h,
-                w,
-                co,
-                kh: 3,
-                kw: 3,
-                stride: 1,
-                pad: 1,
-                reflect,
-            };
-            let x: Vec<f32> = (0..b * ci * h * w)
-                .map(|i| (i as f32 * 0.37).sin())
-                .collect();
-            let wt: Vec<f32> = (0..co * ci * 9).map(|i| (i as f32 * 0.53).cos()).collect();
-            let bias: Vec<f32> = (0..co).map(|i| i as f32 * 0.1 - 0.2).collect();
-            let dy: Vec<f32> = (0..b * co * h * w)
-                .map(|i| (i as f32 * 0.29).cos())
-                .collect();
-            let close = |a: &[f32], e: &[f32], what: &str| {
-                assert_eq!(a.len(), e.len());
-                for (i, (a, e)) in a.iter().zip(e).enumerate() {
-                    assert!(
-                        (a - e).abs() <= 1e-4 * (1.0 + e.abs()),
-                        "{g:?} {what} @{i}: {a} vs {e}"
-                    );
-                }
-            };
-            close(
-                &conv3x3_direct::forward(&x, &wt, Some(&bias), &g),
-                &forward_gemm(&x, &wt, Some(&bias), &g),
-                "forward",
-            );
-            close(
-                &conv3x3_direct::grad_input(&wt, &dy, &g),
-                &grad_input_gemm(&wt, &dy, &g),
-                "grad_input",
-            );
-            close(
-                &conv3x3_direct::grad_weight(&x, &dy, &g),
-                &grad_weight_gemm(&x, &dy, &g),
-                "grad_weight",
-            );
-        }
     }
 
     /// ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩ for strides 1 and 2, zero and reflection padding.

@@ -1,7 +1,6 @@
 //! What the hand-written CPU kernels of the custom ops share: the float types they run on and
 //! access to a contiguous CPU tensor's data.
 
-use super::conv3x3_direct::{self, Padded, CB};
 use super::OpsError;
 use candle_core::{DType, Layout, Result, Storage, Tensor, WithDType};
 use std::ops::{Add, AddAssign, Div, Mul, Sub, SubAssign};
@@ -30,17 +29,6 @@ pub(crate) trait Real:
     /// `exp(self) − 1`, accurate near 0.
     fn exp_m1(self) -> Self;
     fn sqrt(self) -> Self;
-    /// One block of up to `CB` output channels of the direct 3×3 convolution (`conv3x3_direct`); the
-    /// scalar loops unless the type has a vector kernel for this CPU.
-    fn valid3x3_block(
-        x: &Padded<Self>,
-        wblk: &[Self],
-        bias: &[Self; CB],
-        out: &mut [Self],
-        n: usize,
-    ) {
-        conv3x3_direct::valid3x3_scalar(x, wblk, bias, out, n);
-    }
 }
 
 impl Real for f32 {
@@ -57,21 +45,6 @@ impl Real for f32 {
     }
     fn sqrt(self) -> Self {
         self.sqrt()
-    }
-    fn valid3x3_block(
-        x: &Padded<Self>,
-        wblk: &[Self],
-        bias: &[Self; CB],
-        out: &mut [Self],
-        n: usize,
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if conv3x3_direct::avx2::available() {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-            unsafe { conv3x3_direct::avx2::valid3x3_block(x, wblk, bias, out, n) };
-            return;
-        }
-        conv3x3_direct::valid3x3_scalar(x, wblk, bias, out, n);
     }
 }
 

@@ -8,8 +8,7 @@
 //!   and [`sample_bilinear_composite`], the same function built from candle ops (test oracle and
 //!   fallback on non-CPU devices).
 //! * [`conv2d`]: the networks' convolution (zero or reflection padding, bias, fused ELU), a
-//!   custom op with im2col + GEMM kernels on the CPU (a direct kernel for 3×3 convolutions with
-//!   at most 4 output channels) and [`conv2d_composite`] (candle's
+//!   custom op with im2col + GEMM kernels on the CPU and [`conv2d_composite`] (candle's
 //!   `conv2d`) as its oracle and fallback.
 //! * [`batch_norm_train`] / [`batch_norm_eval`]: `BatchNorm2d` (optionally fused with ReLU), a
 //!   custom op with a hand-written backward on the CPU, [`batch_norm_train_composite`] as oracle.
@@ -35,7 +34,6 @@ mod batch_norm_cpu;
 mod box_filter;
 mod conv2d;
 mod conv2d_cpu;
-mod conv3x3_direct;
 mod cpu_kernel;
 mod error;
 mod gemm;
