@@ -4,7 +4,7 @@
 //! how often the shape occurs in one DepthNet with both decoders.
 //!
 //!     cargo build --release --workspace --examples
-//!     RAYON_NUM_THREADS=2 [B=1] [LAYER=disp0] [MDD_CONV3X3_DIRECT=0] target/release/examples/conv_layers
+//!     RAYON_NUM_THREADS=2 [B=1] [LAYER=disp0] target/release/examples/conv_layers
 use candle_core::{Device, Tensor, Var};
 use mdd_common::ops::{conv2d, ConvSpec};
 use std::time::Instant;
