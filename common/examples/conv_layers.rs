@@ -73,22 +73,19 @@ fn main() -> candle_core::Result<()> {
         if elu {
             spec = spec.with_elu();
         }
-        let needs_x = name != "enc.conv1";
+        // The image needs no gradient, as in the networks.
+        let xin = if name == "enc.conv1" {
+            x.as_tensor().detach()
+        } else {
+            x.as_tensor().clone()
+        };
         let run = |bwd: bool| -> candle_core::Result<f64> {
             let mut ts = vec![];
             for _ in 0..=iters {
                 let t0 = Instant::now();
-                let xin = if needs_x {
-                    x.as_tensor().clone()
-                } else {
-                    x.as_tensor().detach()
-                };
                 let y = conv2d(&xin, wt.as_tensor(), Some(bias.as_tensor()), spec)?;
                 if bwd {
-                    let g = y.sum_all()?.backward()?;
-                    drop(g);
-                } else {
-                    drop(y);
+                    y.sum_all()?.backward()?;
                 }
                 ts.push(t0.elapsed().as_secs_f64() * 1e3);
             }
