@@ -7,8 +7,11 @@
 //! holds input pixel `(ci, oy·s + ky − p, ox·s + kx − p)` for every output pixel `(oy, ox)`.
 //! Padding reads zeros, or with `reflect` mirrors the index without repeating the border pixel
 //! (PyTorch `ReflectionPad2d`). A 1×1 stride-1 convolution without padding uses the input
-//! itself as `col_b`; the others build `col_b` by tiles of output rows small enough to stay in the
-//! L2 cache, one rayon task per tile with a buffer per worker thread.
+//! itself as `col_b`. The others build `col_b` by tiles of output rows small enough to stay in the
+//! L2 cache, one rayon task per tile with a buffer per worker thread, and the input gradient's
+//! tiles add their columns straight onto `dx` in phases of tiles whose input rows are disjoint. The
+//! deep layers (many output channels, few pixels a row) instead go image by image with the threads
+//! inside the GEMM ([`Split`]).
 
 use super::cpu_kernel::Real;
 use super::gemm::{matmul, matmul_serial, View};
@@ -208,11 +211,30 @@ fn col2im_plane_rows<T: Real>(
     }
 }
 
-/// Runs `f(b, x_b)` for every batch element of a pointwise convolution, whose `col_b` is the input.
-fn for_each_pointwise<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
-    debug_assert!(g.is_pointwise());
-    for (b, x_b) in x.chunks_exact(g.ci * g.in_plane()).enumerate() {
-        f(b, x_b);
+/// Runs `f(b, col_b)` for every batch element, one after the other: a pointwise convolution's
+/// `col_b` is the input itself, the others' the image's whole im2col (in one reused buffer).
+fn for_each_image_col<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usize, &[T])) {
+    let in_b = g.ci * g.in_plane();
+    if g.is_pointwise() {
+        for (b, x_b) in x.chunks_exact(in_b).enumerate() {
+            f(b, x_b);
+        }
+        return;
+    }
+    let t = Tables::new(g);
+    let mut col = vec![T::ZERO; g.k() * g.p()];
+    for (b, x_b) in x.chunks_exact(in_b).enumerate() {
+        im2col_image(x_b, &mut col, g, &t);
+        f(b, &col);
+    }
+}
+
+/// Sets every output plane (`p` pixels) of `out` to its channel's bias.
+fn fill_bias<T: Real>(out: &mut [T], bias: Option<&[T]>, p: usize) {
+    if let Some(bias) = bias {
+        for (plane, &v) in out.chunks_exact_mut(p).zip(bias) {
+            plane.fill(v);
+        }
     }
 }
 
@@ -225,22 +247,32 @@ pub(crate) fn forward<T: Real>(
     g: &ConvGeometry,
     elu: bool,
 ) -> Vec<T> {
+    forward_with(x, w, bias, g, elu, Split::of(g, Pass::Forward))
+}
+
+fn forward_with<T: Real>(
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    g: &ConvGeometry,
+    elu: bool,
+    split: Split,
+) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     let mut out = vec![T::ZERO; g.b * g.co * p];
     if p == 0 || g.co == 0 {
         return out;
     }
     let w_mat = View::row_major(w, g.co, k);
-    if !g.is_pointwise() {
-        forward_tiled(x, w_mat, bias, g, &mut out);
-    } else {
-        for_each_pointwise(x, g, |b, col| {
+    match split {
+        Split::Tiles { rows } if !g.is_pointwise() => {
+            // The ELU is applied tile by tile.
+            forward_tiled(x, w_mat, bias, g, rows, elu, &mut out);
+            return out;
+        }
+        _ => for_each_image_col(x, g, |b, col| {
             let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
-            if let Some(bias) = bias {
-                for (plane, &v) in out_b.chunks_exact_mut(p).zip(bias) {
-                    plane.fill(v);
-                }
-            }
+            fill_bias(out_b, bias, p);
             matmul(
                 out_b,
                 w_mat,
@@ -248,50 +280,106 @@ pub(crate) fn forward<T: Real>(
                 bias.is_some(),
                 T::ONE,
             );
-        });
+        }),
     }
     if elu {
-        out.par_chunks_mut(1 << 14).for_each(|c| {
-            for v in c {
-                if *v <= T::ZERO {
-                    *v = v.exp_m1();
-                }
-            }
-        });
+        out.par_chunks_mut(1 << 14).for_each(elu_in_place);
     }
     out
 }
 
-/// Output rows per im2col tile: about 256 KiB of f32 columns, so that a tile stays in the core's L2
-/// cache between im2col and the GEMM that reads it (the whole `K × P` matrix of a full-resolution
-/// layer is tens of MB).
+/// Floats of one im2col tile that stay in the core's L2 cache (256 KiB of f32) between im2col and
+/// the GEMM that reads it (the whole `K × P` matrix of a full-resolution layer is tens of MB).
+const TILE_FLOATS: usize = 65536;
+
+/// Output rows per im2col tile: [`TILE_FLOATS`] of columns, at least one row.
 fn tile_rows(g: &ConvGeometry) -> usize {
-    (65536 / (g.k() * g.wo()).max(1)).clamp(1, g.ho().max(1))
+    (TILE_FLOATS / (g.k() * g.wo()).max(1)).clamp(1, g.ho().max(1))
 }
 
-/// The forward over tiles of output rows, in parallel: each task builds its tile's columns and
-/// multiplies them on its own thread, then the tiles are copied into `out`.
+/// Which pass of the convolution a [`Split`] is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Pass {
+    Forward,
+    /// The weight and input gradients.
+    Backward,
+}
+
+/// How the work of a (non-pointwise) convolution is divided among the threads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Split {
+    /// Tiles of `rows` output rows (of every image) in parallel, each with a single-threaded GEMM.
+    Tiles { rows: usize },
+    /// One image after the other, its whole `col_b` at once, with the threads inside the GEMM.
+    Images,
+}
+
+impl Split {
+    /// Tiles of [`tile_rows`], unless a tile would have few pixels for the output channels (the
+    /// deep layers: 20–40 pixels a row, 256–512 channels): then each tile's GEMM packs the `Co × K`
+    /// weights (and the weight gradient adds a `Co × K` partial sum) for a product with a few dozen
+    /// columns, and whole images are faster. The backward, with both costs, switches earlier
+    /// (`Co ≥ pixels`) than the forward (`Co ≥ 8 × pixels`; measured with `conv_layers`).
+    fn of(g: &ConvGeometry, pass: Pass) -> Split {
+        let rows = tile_rows(g);
+        let pixels = rows * g.wo();
+        let per_pixel = match pass {
+            Pass::Forward => 8,
+            Pass::Backward => 1,
+        };
+        if g.co >= per_pixel * pixels {
+            Split::Images
+        } else {
+            Split::Tiles { rows }
+        }
+    }
+}
+
+/// im2col of a whole image `x_b` into `col` (`K × P`), in parallel over input channels.
+fn im2col_image<T: Real>(x_b: &[T], col: &mut [T], g: &ConvGeometry, t: &Tables) {
+    let per_ci = g.kh * g.kw * g.p();
+    col.par_chunks_mut(per_ci)
+        .zip(x_b.par_chunks(g.in_plane()))
+        .for_each(|(dst, src)| im2col_plane_rows(src, dst, g, t, 0..g.ho()));
+}
+
+/// The forward over tiles of output rows, in parallel: each task builds its tile's columns,
+/// multiplies them on its own thread into a tile buffer, applies the ELU while the tile is in the
+/// cache (with `elu`), and copies it into its disjoint pieces of `out`.
 fn forward_tiled<T: Real>(
     x: &[T],
     w_mat: View<'_, T>,
     bias: Option<&[T]>,
     g: &ConvGeometry,
+    rows: usize,
+    elu: bool,
     out: &mut [T],
 ) {
     let (k, p, wo, in_b) = (g.k(), g.p(), g.wo(), g.ci * g.in_plane());
     let t = Tables::new(g);
-    let rows = tile_rows(g);
     let n_tiles = g.ho().div_ceil(rows);
-    let tasks: Vec<(usize, usize)> = (0..g.b)
-        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
-        .collect();
-    let tiles: Vec<Vec<T>> = tasks
-        .par_iter()
-        .map_init(Vec::new, |col: &mut Vec<T>, &(b, i)| {
-            let oy = i * rows..((i + 1) * rows).min(g.ho());
+    let tile_oy = |i: usize| i * rows..((i + 1) * rows).min(g.ho());
+    // Each task's piece of every output plane, as disjoint slices of `out`.
+    let mut tasks: Vec<(usize, usize, Vec<&mut [T]>)> = Vec::with_capacity(g.b * n_tiles);
+    for (b, out_b) in out.chunks_exact_mut(g.co * p).enumerate() {
+        let first = tasks.len();
+        tasks.extend((0..n_tiles).map(|i| (b, i, Vec::with_capacity(g.co))));
+        for plane in out_b.chunks_exact_mut(p) {
+            let mut rest = plane;
+            for (task, i) in tasks[first..].iter_mut().zip(0..n_tiles) {
+                let (piece, tail) = std::mem::take(&mut rest).split_at_mut(tile_oy(i).len() * wo);
+                task.2.push(piece);
+                rest = tail;
+            }
+        }
+    }
+    tasks.par_iter_mut().for_each_init(
+        || (Vec::new(), Vec::new()),
+        |(col, o): &mut (Vec<T>, Vec<T>), (b, i, pieces)| {
+            let oy = tile_oy(*i);
             let pt = oy.len() * wo;
             col.resize(k * pt, T::ZERO);
-            let x_b = &x[b * in_b..(b + 1) * in_b];
+            let x_b = &x[*b * in_b..(*b + 1) * in_b];
             let per_ci = g.kh * g.kw * pt;
             for (dst, src) in col
                 .chunks_exact_mut(per_ci)
@@ -299,28 +387,30 @@ fn forward_tiled<T: Real>(
             {
                 im2col_plane_rows(src, dst, g, &t, oy.clone());
             }
-            let mut o = vec![T::ZERO; g.co * pt];
-            if let Some(bias) = bias {
-                for (plane, &v) in o.chunks_exact_mut(pt).zip(bias) {
-                    plane.fill(v);
-                }
-            }
+            o.resize(g.co * pt, T::ZERO);
+            fill_bias(o, bias, pt);
             matmul_serial(
-                &mut o,
+                o,
                 w_mat,
                 View::row_major(col, k, pt),
                 bias.is_some(),
                 T::ONE,
             );
-            o
-        })
-        .collect();
-    for (&(b, i), tile) in tasks.iter().zip(&tiles) {
-        let p0 = i * rows * wo;
-        let pt = tile.len() / g.co;
-        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
-        for (dst, src) in out_b.chunks_exact_mut(p).zip(tile.chunks_exact(pt)) {
-            dst[p0..p0 + pt].copy_from_slice(src);
+            if elu {
+                elu_in_place(o);
+            }
+            for (piece, src) in pieces.iter_mut().zip(o.chunks_exact(pt)) {
+                piece.copy_from_slice(src);
+            }
+        },
+    );
+}
+
+/// ELU(α = 1) in place.
+fn elu_in_place<T: Real>(v: &mut [T]) {
+    for v in v {
+        if *v <= T::ZERO {
+            *v = v.exp_m1();
         }
     }
 }
@@ -358,27 +448,33 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
 /// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows
 /// in parallel (each task accumulates its own partial sum; the partials are added at the end).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    grad_weight_with(x, grad, g, Split::of(g, Pass::Backward))
+}
+
+fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
     if p == 0 {
         return vec![T::ZERO; g.co * k];
     }
-    if g.is_pointwise() {
-        let mut dw = vec![T::ZERO; g.co * k];
-        for_each_pointwise(x, g, |b, col| {
-            let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
-            matmul(
-                &mut dw,
-                View::row_major(dy_b, g.co, p),
-                View::row_major(col, k, p).t(),
-                b > 0,
-                T::ONE,
-            );
-        });
-        return dw;
-    }
+    let rows = match split {
+        Split::Tiles { rows } if !g.is_pointwise() => rows,
+        _ => {
+            let mut dw = vec![T::ZERO; g.co * k];
+            for_each_image_col(x, g, |b, col| {
+                let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
+                matmul(
+                    &mut dw,
+                    View::row_major(dy_b, g.co, p),
+                    View::row_major(col, k, p).t(),
+                    b > 0,
+                    T::ONE,
+                );
+            });
+            return dw;
+        }
+    };
     let (wo, in_b) = (g.wo(), g.ci * g.in_plane());
     let t = Tables::new(g);
-    let rows = tile_rows(g);
     let n_tiles = g.ho().div_ceil(rows);
     let tasks: Vec<(usize, usize)> = (0..g.b)
         .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
@@ -430,71 +526,100 @@ pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec
 
 /// Input gradient `[b, ci, h, w]` = `col2im(Wᵀ · dY_b)` per batch element.
 pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    grad_input_with(w, grad, g, Split::of(g, Pass::Backward))
+}
+
+fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split) -> Vec<T> {
     let (k, p, in_b) = (g.k(), g.p(), g.ci * g.in_plane());
     let mut dx = vec![T::ZERO; g.b * in_b];
     if p == 0 {
         return dx;
     }
     let wt = View::row_major(w, g.co, k).t();
-    if g.is_pointwise() {
-        for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
-            matmul(dx_b, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+    let rows = match split {
+        Split::Tiles { rows } if !g.is_pointwise() => rows,
+        _ if g.is_pointwise() => {
+            for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
+                matmul(dx_b, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+            }
+            return dx;
         }
-        return dx;
-    }
+        _ => {
+            // Image by image: the whole dcol, then col2im in parallel over input channels.
+            let t = Tables::new(g);
+            let per_ci = g.kh * g.kw * p;
+            let mut dcol = vec![T::ZERO; k * p];
+            for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
+                matmul(&mut dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+                dx_b.par_chunks_mut(g.in_plane())
+                    .zip(dcol.par_chunks(per_ci))
+                    .for_each(|(dst, src)| col2im_plane_rows(src, dst, g, &t, 0..g.ho(), 0));
+            }
+            return dx;
+        }
+    };
     // Tiles of output rows in parallel: each multiplies its columns into a local dcol and adds them
-    // onto a local band of input rows (bands of neighbouring tiles overlap); the bands are then added
-    // into dx one after the other.
+    // straight onto the band of input rows it reads. Bands of neighbouring tiles overlap, so the
+    // tiles run in phases (tile i in phase i mod m) whose bands are disjoint.
     let (wo, ip) = (g.wo(), g.in_plane());
     let t = Tables::new(g);
-    let rows = tile_rows(g);
     let n_tiles = g.ho().div_ceil(rows);
-    let tasks: Vec<(usize, usize)> = (0..g.b)
-        .flat_map(|b| (0..n_tiles).map(move |i| (b, i)))
-        .collect();
-    let bands: Vec<(usize, Vec<T>)> = tasks
-        .par_iter()
-        .map_init(Vec::new, |dcol: &mut Vec<T>, &(b, i)| {
-            let oy = i * rows..((i + 1) * rows).min(g.ho());
-            let (p0, pt) = (oy.start * wo, oy.len() * wo);
-            let src_rows = t.rows.iter().flat_map(|r| r[oy.clone()].iter().flatten());
-            let (r0, r1) = src_rows.fold((usize::MAX, 0), |(a, z), &r| (a.min(r), z.max(r + 1)));
-            if r0 >= r1 {
-                return (0, Vec::new());
-            }
-            dcol.resize(k * pt, T::ZERO);
-            let dy_b = &grad[b * g.co * p + p0..(b + 1) * g.co * p];
-            let dy_tile = View {
-                data: dy_b,
-                rows: g.co,
-                cols: pt,
-                rs: p,
-                cs: 1,
-            };
-            matmul_serial(dcol, wt, dy_tile, false, T::ONE);
-            let band_plane = (r1 - r0) * g.w;
-            let mut band = vec![T::ZERO; g.ci * band_plane];
-            let per_ci = g.kh * g.kw * pt;
-            for (dst, src) in band
-                .chunks_exact_mut(band_plane)
-                .zip(dcol.chunks_exact(per_ci))
-            {
-                col2im_plane_rows(src, dst, g, &t, oy.clone(), r0);
-            }
-            (r0, band)
+    let tile_oy = |i: usize| i * rows..((i + 1) * rows).min(g.ho());
+    // The input rows [r0, r1) each tile's columns were read from (empty if none).
+    let bands: Vec<(usize, usize)> = (0..n_tiles)
+        .map(|i| {
+            let src = t.rows.iter().flat_map(|r| r[tile_oy(i)].iter().flatten());
+            let (r0, r1) = src.fold((usize::MAX, 0), |(a, z), &r| (a.min(r), z.max(r + 1)));
+            (r0.min(r1), r1)
         })
         .collect();
-    for (&(b, _), (r0, band)) in tasks.iter().zip(&bands) {
-        if band.is_empty() {
-            continue;
-        }
-        let dx_b = &mut dx[b * in_b..(b + 1) * in_b];
-        let band_plane = band.len() / g.ci;
-        for (plane, src) in dx_b.chunks_exact_mut(ip).zip(band.chunks_exact(band_plane)) {
-            for (d, &v) in plane[r0 * g.w..r0 * g.w + band_plane].iter_mut().zip(src) {
-                *d += v;
+    let overlaps = |m: usize| (0..n_tiles.saturating_sub(m)).any(|i| bands[i].1 > bands[i + m].0);
+    let phases = (1..n_tiles.max(1))
+        .find(|&m| !overlaps(m))
+        .unwrap_or(n_tiles.max(1));
+    for phase in 0..phases {
+        // Each task's band of every input plane, as disjoint slices of dx.
+        let mut tasks: Vec<(usize, usize, Vec<&mut [T]>)> = Vec::new();
+        for (b, dx_b) in dx.chunks_exact_mut(in_b).enumerate() {
+            let first = tasks.len();
+            let ids: Vec<usize> = (phase..n_tiles).step_by(phases).collect();
+            tasks.extend(ids.iter().map(|&i| (b, i, Vec::with_capacity(g.ci))));
+            for plane in dx_b.chunks_exact_mut(ip) {
+                let mut rest = plane;
+                let mut at = 0;
+                for (task, &i) in tasks[first..].iter_mut().zip(&ids) {
+                    let (r0, r1) = bands[i];
+                    let (_, tail) = std::mem::take(&mut rest).split_at_mut((r0 - at) * g.w);
+                    let (band, tail) = tail.split_at_mut((r1 - r0) * g.w);
+                    task.2.push(band);
+                    rest = tail;
+                    at = r1;
+                }
             }
         }
+        tasks
+            .par_iter_mut()
+            .for_each_init(Vec::new, |dcol: &mut Vec<T>, (b, i, planes)| {
+                let oy = tile_oy(*i);
+                let (p0, pt) = (oy.start * wo, oy.len() * wo);
+                if bands[*i].0 >= bands[*i].1 {
+                    return;
+                }
+                dcol.resize(k * pt, T::ZERO);
+                let dy_b = &grad[*b * g.co * p + p0..(*b + 1) * g.co * p];
+                let dy_tile = View {
+                    data: dy_b,
+                    rows: g.co,
+                    cols: pt,
+                    rs: p,
+                    cs: 1,
+                };
+                matmul_serial(dcol, wt, dy_tile, false, T::ONE);
+                let per_ci = g.kh * g.kw * pt;
+                for (dst, src) in planes.iter_mut().zip(dcol.chunks_exact(per_ci)) {
+                    col2im_plane_rows(src, dst, g, &t, oy.clone(), bands[*i].0);
+                }
+            });
     }
     dx
 }
@@ -515,6 +640,90 @@ mod tests {
             .map(|i| source_index(i, 2, 4, true).unwrap())
             .collect();
         assert_eq!(refl, [2, 1, 0, 1, 2, 3, 2, 1]);
+    }
+
+    /// Every tiling gives the whole-image result, forward and both gradients: tiles of 1–3 rows
+    /// (input-gradient phases of 1–3 tiles), strides 1 and 2, zero and reflection padding.
+    #[test]
+    fn tiles_of_any_height_match_whole_images() {
+        for (stride, pad, reflect, k, ho_in) in [
+            (1, 1, true, 3, 7),
+            (1, 1, false, 3, 6),
+            (2, 1, false, 3, 9),
+            (2, 3, false, 7, 11),
+            (1, 2, true, 5, 8),
+        ] {
+            let g = ConvGeometry {
+                b: 2,
+                ci: 3,
+                h: ho_in,
+                w: 10,
+                co: 4,
+                kh: k,
+                kw: k,
+                stride,
+                pad,
+                reflect,
+            };
+            let n_x = g.b * g.ci * g.in_plane();
+            let x: Vec<f64> = (0..n_x).map(|i| (i as f64 * 0.37).sin()).collect();
+            let w: Vec<f64> = (0..g.co * g.k()).map(|i| (i as f64 * 0.53).cos()).collect();
+            let bias = [0.1, -0.2, 0.3, 0.0];
+            let dy: Vec<f64> = (0..g.b * g.co * g.p())
+                .map(|i| (i as f64 * 0.71).sin())
+                .collect();
+            let whole = (
+                forward_with(&x, &w, Some(&bias), &g, true, Split::Images),
+                grad_weight_with(&x, &dy, &g, Split::Images),
+                grad_input_with(&w, &dy, &g, Split::Images),
+            );
+            for rows in 1..=3 {
+                let split = Split::Tiles { rows };
+                let tiled = (
+                    forward_with(&x, &w, Some(&bias), &g, true, split),
+                    grad_weight_with(&x, &dy, &g, split),
+                    grad_input_with(&w, &dy, &g, split),
+                );
+                for (name, a, b) in [
+                    ("forward", &whole.0, &tiled.0),
+                    ("weight gradient", &whole.1, &tiled.1),
+                    ("input gradient", &whole.2, &tiled.2),
+                ] {
+                    let err = a
+                        .iter()
+                        .zip(b)
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0, f64::max);
+                    assert!(err < 1e-12, "{name}, {g:?}, {rows} rows: {err}");
+                }
+            }
+        }
+    }
+
+    /// The deep layers (many channels, few pixels a row) go image by image, the shallow ones by tiles.
+    #[test]
+    fn deep_layers_split_by_images_and_shallow_ones_by_tiles() {
+        let layer = |ci, co, h, w| ConvGeometry {
+            b: 1,
+            ci,
+            h,
+            w,
+            co,
+            kh: 3,
+            kw: 3,
+            stride: 1,
+            pad: 1,
+            reflect: true,
+        };
+        let enc_l4 = layer(512, 512, 6, 20);
+        assert_eq!(Split::of(&enc_l4, Pass::Forward), Split::Images);
+        assert_eq!(Split::of(&enc_l4, Pass::Backward), Split::Images);
+        let dec4_1 = layer(512, 256, 12, 40);
+        assert_eq!(Split::of(&dec4_1, Pass::Forward), Split::Tiles { rows: 1 });
+        assert_eq!(Split::of(&dec4_1, Pass::Backward), Split::Images);
+        let dec0_1 = layer(16, 16, 192, 640);
+        assert_eq!(Split::of(&dec0_1, Pass::Forward), Split::Tiles { rows: 1 });
+        assert_eq!(Split::of(&dec0_1, Pass::Backward), Split::Tiles { rows: 1 });
     }
 
     /// ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩ for strides 1 and 2, zero and reflection padding.
