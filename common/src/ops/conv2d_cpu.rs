@@ -316,7 +316,7 @@ enum Split {
 
 impl Split {
     /// Tiles of [`tile_rows`], unless a tile would have few pixels for the output channels (the
-    /// deep layers: 20–40 pixels a row, 256–512 channels): then each tile's GEMM packs the `Co × K`
+    /// deep layers: 20–80 pixels a row, 128–512 channels): then each tile's GEMM packs the `Co × K`
     /// weights (and the weight gradient adds a `Co × K` partial sum) for a product with a few dozen
     /// columns, and whole images are faster. The backward, with both costs, switches earlier
     /// (`Co ≥ pixels`) than the forward (`Co ≥ 8 × pixels`; measured with `conv_layers`).
