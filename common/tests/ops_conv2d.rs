@@ -33,6 +33,10 @@ fn cases() -> Vec<([usize; 4], usize, usize, ConvSpec, bool)> {
         // Large enough for the forward to split the output rows into several im2col tiles.
         ([2, 16, 40, 64], 4, 3, ConvSpec::reflect(1).with_elu(), true),
         ([1, 8, 34, 130], 5, 3, z(2, 1), false),
+        // More output channels than pixels: the backward (and with 40 channels on 2×2 the forward too)
+        // goes image by image instead of by tiles.
+        ([1, 8, 4, 5], 24, 3, z(1, 1), true),
+        ([2, 6, 2, 2], 40, 3, ConvSpec::reflect(1).with_elu(), true),
     ]
 }
 

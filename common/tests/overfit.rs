@@ -83,7 +83,7 @@ fn mutual_overfit_on_two_samples() {
     let sup = sup.join().unwrap();
     let first = |v: &[std::collections::BTreeMap<String, f64>], k: &str| v[0][k];
     let last = |v: &[std::collections::BTreeMap<String, f64>], k: &str| {
-        let tail = &v[v.len() - 5..];
+        let tail = &v[v.len() - 20..];
         tail.iter().map(|m| m[k]).sum::<f64>() / tail.len() as f64
     };
     // The sup total contains the unprojected point filtering term (1/N_u) Σ (M·e^{−s} + μ_S·s), which no
