@@ -445,8 +445,13 @@ pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
     out
 }
 
+/// Partial sums of a tiled weight gradient: enough runs of tiles for the threads to share, few
+/// enough that their `Co × K` buffers stay small (the tiled layers have few output channels).
+const WEIGHT_PARTIALS: usize = 16;
+
 /// Weight gradient `[co, ci, kh, kw]` = `Σ_b dY_b · col_bᵀ`, over the forward's tiles of output rows
-/// in parallel (each task accumulates its own partial sum; the partials are added at the end).
+/// in parallel ([`WEIGHT_PARTIALS`] runs of tiles, each with its own partial sum; the partials are
+/// added at the end, in order).
 pub(crate) fn grad_weight<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     grad_weight_with(x, grad, g, Split::of(g, Pass::Backward))
 }
@@ -508,10 +513,16 @@ fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split
         );
         (acc, col)
     };
+    // A fixed number of partial sums, each over a fixed run of tasks, added in order: the result
+    // does not depend on how the threads happened to share the work (runs are reproducible).
+    let per_sum = tasks.len().div_ceil(WEIGHT_PARTIALS).max(1);
     let mut sums = tasks
-        .par_iter()
-        .fold(|| (vec![T::ZERO; g.co * k], Vec::new()), partial)
-        .map(|(acc, _)| acc)
+        .par_chunks(per_sum)
+        .map(|run| {
+            run.iter()
+                .fold((vec![T::ZERO; g.co * k], Vec::new()), partial)
+                .0
+        })
         .collect::<Vec<Vec<T>>>()
         .into_iter();
     // The first partial sum is the result's buffer (no zeroed buffer to add it to).
@@ -696,6 +707,53 @@ mod tests {
                         .fold(0.0, f64::max);
                     assert!(err < 1e-12, "{name}, {g:?}, {rows} rows: {err}");
                 }
+            }
+        }
+    }
+
+    /// Every pass gives the same bits on 1, 2, 3 or 8 threads (seeded runs are reproducible): in
+    /// f32, on a layer of 24 one-row tiles, whose weight gradient adds many tiles' products.
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let g = ConvGeometry {
+            b: 2,
+            ci: 5,
+            h: 12,
+            w: 9,
+            co: 3,
+            kh: 3,
+            kw: 3,
+            stride: 1,
+            pad: 1,
+            reflect: true,
+        };
+        let split = Split::Tiles { rows: 1 };
+        let n_x = g.b * g.ci * g.in_plane();
+        let x: Vec<f32> = (0..n_x).map(|i| (i as f32 * 0.37).sin()).collect();
+        let w: Vec<f32> = (0..g.co * g.k()).map(|i| (i as f32 * 0.53).cos()).collect();
+        let dy: Vec<f32> = (0..g.b * g.co * g.p())
+            .map(|i| (i as f32 * 0.71).sin() * 1e3)
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool");
+            pool.install(|| {
+                (
+                    forward_with(&x, &w, None, &g, true, split),
+                    grad_weight_with(&x, &dy, &g, split),
+                    grad_input_with(&w, &dy, &g, split),
+                )
+            })
+        };
+        let one = run(1);
+        for threads in [2, 3, 8] {
+            for _ in 0..4 {
+                let other = run(threads);
+                assert!(one.0 == other.0, "forward on {threads} threads");
+                assert!(one.1 == other.1, "weight gradient on {threads} threads");
+                assert!(one.2 == other.2, "input gradient on {threads} threads");
             }
         }
     }
