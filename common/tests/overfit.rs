@@ -12,8 +12,8 @@ use mdd_common::train::BranchTrainer;
 
 /// The issue's criterion.
 const TOTAL_FACTOR: f64 = 5.0;
-/// What the networks fit must fall too: the sup depth error (7.1 → 2.8 m at 200 steps when measured) and the
-/// unsup photometric error (0.082 → 0.039).
+/// What the networks fit must fall too: the sup depth error and the unsup photometric error (measured at 300
+/// steps, seeds 3–6: 2.6–2.8× and 1.9–2.2× lower).
 const FIT_FACTOR: f64 = 1.5;
 
 const SPEC: &str = r#"
@@ -29,7 +29,7 @@ frames_per_drive = 8
 encoder_width = 0.25
 decoder_width = 0.5
 [schedule]
-steps = 200
+steps = 300
 batch_size = 2
 lr = 1e-3
 metrics_every = 1000
@@ -87,10 +87,12 @@ fn mutual_overfit_on_two_samples() {
         tail.iter().map(|m| m[k]).sum::<f64>() / tail.len() as f64
     };
     // The sup total contains the unprojected point filtering term (1/N_u) Σ (M·e^{−s} + μ_S·s), which no
-    // network can push below its minimum over s, μ_S·(1 + ln(M/μ_S)) (9.91 for M = 30, μ_S = 3): measured, the
-    // sup total falls 39.0 → 11.7, i.e. towards that floor. "5× lower" is therefore measured on the sup total
-    // above the floor (29.0 → 1.8, 16×); the unsup total (0.151 → 0.025, 6×) has no such constant and is taken
-    // as it is. Both raw totals must fall as well.
+    // network can push below its minimum over s, μ_S·(1 + ln(M/μ_S)) (9.91 for M = 30, μ_S = 3), so "5× lower"
+    // is measured on the sup total above that floor; the unsup total has no such constant and is taken as it
+    // is. Both raw totals must fall as well. The losses swing by ±30 % from step to step, so the end is the
+    // mean of the last 20 steps. Measured with seeds 3–6 (the test's seed is 3), the unsup total falls
+    // 6.6–9.5× in 300 steps (8.0× for seed 3) but only 4.4–5.5× in 200, where a change in the order of a
+    // sum could fail the test; the sup total above its floor falls 19–33×.
     let l = &spec.loss;
     let sup_floor = if l.unprojected_filtering {
         l.mu_s * (1.0 + (l.filter_m / l.mu_s).ln())
