@@ -91,7 +91,8 @@ fn index_tables(
 struct Tables {
     rows: Vec<Vec<Option<usize>>>,
     cols: Vec<Vec<Option<usize>>>,
-    /// For stride 1, per kx: the output column range read without padding, `[lo, hi)`.
+    /// Per kx: the output columns `[lo, hi)` that read input column `ox·stride + kx − pad` without
+    /// padding (empty if none).
     inner: Vec<(usize, usize)>,
 }
 
@@ -103,12 +104,14 @@ impl Tables {
             .iter()
             .enumerate()
             .map(|(kx, t)| {
-                if g.stride != 1 {
-                    return (0, 0);
+                // ox·s + kx − pad ≥ 0 from lo on, ≤ w − 1 up to hi − 1.
+                let lo = g.pad.saturating_sub(kx).div_ceil(g.stride).min(wo);
+                let hi = match (g.w + g.pad).checked_sub(kx + 1) {
+                    Some(last) => (last / g.stride + 1).min(wo),
+                    None => 0,
                 }
-                let lo = g.pad.saturating_sub(kx).min(wo);
-                let hi = (g.w + g.pad).saturating_sub(kx).min(wo).max(lo);
-                debug_assert!(t[lo..hi].iter().all(|s| s.is_some()));
+                .max(lo);
+                debug_assert!((lo..hi).all(|ox| t[ox] == Some(ox * g.stride + kx - g.pad)));
                 (lo, hi)
             })
             .collect();
@@ -147,9 +150,18 @@ fn im2col_plane_rows<T: Real>(
             };
             let line = &src[iy * g.w..(iy + 1) * g.w];
             if hi > lo {
-                // Stride 1: a shifted copy, with the padded ends from the table.
-                let off = lo + kx - g.pad;
-                out[lo..hi].copy_from_slice(&line[off..off + (hi - lo)]);
+                // The inner columns: a shifted (strided) copy; the padded ends from the table.
+                let off = lo * g.stride + kx - g.pad;
+                if g.stride == 1 {
+                    out[lo..hi].copy_from_slice(&line[off..off + (hi - lo)]);
+                } else {
+                    for (o, &v) in out[lo..hi]
+                        .iter_mut()
+                        .zip(line[off..].iter().step_by(g.stride))
+                    {
+                        *o = v;
+                    }
+                }
                 for ox in (0..lo).chain(hi..wo) {
                     out[ox] = cols[ox].map_or(T::ZERO, |ix| line[ix]);
                 }
@@ -191,9 +203,15 @@ fn col2im_plane_rows<T: Real>(
             let iy = iy - r0;
             let line = &mut dst[iy * g.w..(iy + 1) * g.w];
             if hi > lo {
-                let off = lo + kx - g.pad;
-                for (d, &s) in line[off..off + (hi - lo)].iter_mut().zip(&grad[lo..hi]) {
-                    *d += s;
+                let off = lo * g.stride + kx - g.pad;
+                if g.stride == 1 {
+                    for (d, &s) in line[off..off + (hi - lo)].iter_mut().zip(&grad[lo..hi]) {
+                        *d += s;
+                    }
+                } else {
+                    for (d, &s) in line[off..].iter_mut().step_by(g.stride).zip(&grad[lo..hi]) {
+                        *d += s;
+                    }
                 }
                 for ox in (0..lo).chain(hi..wo) {
                     if let Some(ix) = cols[ox] {
@@ -784,10 +802,67 @@ mod tests {
         assert_eq!(Split::of(&dec0_1, Pass::Backward), Split::Tiles { rows: 1 });
     }
 
+    /// im2col, with its shifted and strided copies of the unpadded columns, gives the definition's
+    /// values (every element from [`source_index`]) for strides 1–3, zero and reflection padding,
+    /// odd and even widths, and kernels wider than the padding.
+    #[test]
+    fn im2col_matches_its_definition() {
+        for (stride, pad, reflect, k, w) in [
+            (1, 1, true, 3, 7),
+            (1, 0, false, 3, 6),
+            (2, 1, false, 3, 9),
+            (2, 1, false, 3, 10),
+            (2, 3, false, 7, 11),
+            (2, 3, false, 7, 12),
+            (2, 2, true, 5, 9),
+            (3, 1, false, 3, 13),
+            (2, 0, false, 1, 8),
+            (2, 2, false, 7, 3),
+        ] {
+            let g = ConvGeometry {
+                b: 1,
+                ci: 1,
+                h: 5,
+                w,
+                co: 1,
+                kh: k,
+                kw: k,
+                stride,
+                pad,
+                reflect,
+            };
+            let t = Tables::new(&g);
+            let x: Vec<f64> = (0..g.in_plane()).map(|i| i as f64 + 1.0).collect();
+            let mut col = vec![f64::NAN; k * k * g.p()];
+            im2col_plane(&x, &mut col, &g, &t);
+            let (ho, wo) = (g.ho(), g.wo());
+            for (ky, kx, oy, ox) in (0..k).flat_map(|ky| {
+                (0..k).flat_map(move |kx| {
+                    (0..ho).flat_map(move |oy| (0..wo).map(move |ox| (ky, kx, oy, ox)))
+                })
+            }) {
+                let iy = source_index(oy * stride + ky, pad, g.h, reflect);
+                let ix = source_index(ox * stride + kx, pad, g.w, reflect);
+                let want = match (iy, ix) {
+                    (Some(iy), Some(ix)) => x[iy * w + ix],
+                    _ => 0.0,
+                };
+                let got = col[((ky * k + kx) * ho + oy) * wo + ox];
+                assert_eq!(got, want, "{g:?} at ky {ky} kx {kx} oy {oy} ox {ox}");
+            }
+        }
+    }
+
     /// ⟨im2col(x), c⟩ = ⟨x, col2im(c)⟩ for strides 1 and 2, zero and reflection padding.
     #[test]
     fn col2im_is_the_adjoint_of_im2col() {
-        for (stride, pad, reflect, k) in [(1, 1, true, 3), (2, 3, false, 7), (2, 1, false, 3)] {
+        for (stride, pad, reflect, k) in [
+            (1, 1, true, 3),
+            (2, 3, false, 7),
+            (2, 1, false, 3),
+            (2, 2, true, 5),
+            (3, 1, false, 3),
+        ] {
             let g = ConvGeometry {
                 b: 1,
                 ci: 1,
