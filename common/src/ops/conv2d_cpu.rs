@@ -657,6 +657,27 @@ fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split)
 mod tests {
     use super::*;
 
+    /// The geometry of a square `k × k` kernel: `b` images of `ci` channels `h × w` to `co` channels.
+    fn square(
+        (b, ci, co): (usize, usize, usize),
+        (h, w): (usize, usize),
+        k: usize,
+        (stride, pad, reflect): (usize, usize, bool),
+    ) -> ConvGeometry {
+        ConvGeometry {
+            b,
+            ci,
+            h,
+            w,
+            co,
+            kh: k,
+            kw: k,
+            stride,
+            pad,
+            reflect,
+        }
+    }
+
     #[test]
     fn source_indices_zero_and_reflect() {
         // n = 4, pad 2: padded positions 0..8 map to −2..6.
@@ -682,18 +703,7 @@ mod tests {
             (2, 3, false, 7, 11),
             (1, 2, true, 5, 8),
         ] {
-            let g = ConvGeometry {
-                b: 2,
-                ci: 3,
-                h: ho_in,
-                w: 10,
-                co: 4,
-                kh: k,
-                kw: k,
-                stride,
-                pad,
-                reflect,
-            };
+            let g = square((2, 3, 4), (ho_in, 10), k, (stride, pad, reflect));
             let n_x = g.b * g.ci * g.in_plane();
             let x: Vec<f64> = (0..n_x).map(|i| (i as f64 * 0.37).sin()).collect();
             let w: Vec<f64> = (0..g.co * g.k()).map(|i| (i as f64 * 0.53).cos()).collect();
@@ -733,18 +743,7 @@ mod tests {
     /// f32, on a layer of 24 one-row tiles, whose weight gradient adds many tiles' products.
     #[test]
     fn results_do_not_depend_on_the_thread_count() {
-        let g = ConvGeometry {
-            b: 2,
-            ci: 5,
-            h: 12,
-            w: 9,
-            co: 3,
-            kh: 3,
-            kw: 3,
-            stride: 1,
-            pad: 1,
-            reflect: true,
-        };
+        let g = square((2, 5, 3), (12, 9), 3, (1, 1, true));
         let split = Split::Tiles { rows: 1 };
         let n_x = g.b * g.ci * g.in_plane();
         let x: Vec<f32> = (0..n_x).map(|i| (i as f32 * 0.37).sin()).collect();
@@ -779,18 +778,7 @@ mod tests {
     /// The deep layers (many channels, few pixels a row) go image by image, the shallow ones by tiles.
     #[test]
     fn deep_layers_split_by_images_and_shallow_ones_by_tiles() {
-        let layer = |ci, co, h, w| ConvGeometry {
-            b: 1,
-            ci,
-            h,
-            w,
-            co,
-            kh: 3,
-            kw: 3,
-            stride: 1,
-            pad: 1,
-            reflect: true,
-        };
+        let layer = |ci, co, h, w| square((1, ci, co), (h, w), 3, (1, 1, true));
         let enc_l4 = layer(512, 512, 6, 20);
         assert_eq!(Split::of(&enc_l4, Pass::Forward), Split::Images);
         assert_eq!(Split::of(&enc_l4, Pass::Backward), Split::Images);
@@ -819,18 +807,7 @@ mod tests {
             (2, 0, false, 1, 8),
             (2, 2, false, 7, 3),
         ] {
-            let g = ConvGeometry {
-                b: 1,
-                ci: 1,
-                h: 5,
-                w,
-                co: 1,
-                kh: k,
-                kw: k,
-                stride,
-                pad,
-                reflect,
-            };
+            let g = square((1, 1, 1), (5, w), k, (stride, pad, reflect));
             let t = Tables::new(&g);
             let x: Vec<f64> = (0..g.in_plane()).map(|i| i as f64 + 1.0).collect();
             let mut col = vec![f64::NAN; k * k * g.p()];
@@ -863,18 +840,7 @@ mod tests {
             (2, 2, true, 5),
             (3, 1, false, 3),
         ] {
-            let g = ConvGeometry {
-                b: 1,
-                ci: 1,
-                h: 5,
-                w: 6,
-                co: 1,
-                kh: k,
-                kw: k,
-                stride,
-                pad,
-                reflect,
-            };
+            let g = square((1, 1, 1), (5, 6), k, (stride, pad, reflect));
             let t = Tables::new(&g);
             let x: Vec<f64> = (0..30).map(|i| (i as f64 * 0.3).sin()).collect();
             let n = k * k * g.p();
