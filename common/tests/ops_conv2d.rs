@@ -37,6 +37,11 @@ fn cases() -> Vec<([usize; 4], usize, usize, ConvSpec, bool)> {
         // goes image by image instead of by tiles.
         ([1, 8, 4, 5], 24, 3, z(1, 1), true),
         ([2, 6, 2, 2], 40, 3, ConvSpec::reflect(1).with_elu(), true),
+        // Shallow 3×3 stride-1 layers on rows of 128+ pixels: in f32 the direct kernels (forward and
+        // input gradient), with 24-, 16- and 8-pixel blocks and single pixels left over.
+        ([2, 8, 5, 150], 12, 3, ConvSpec::reflect(1).with_elu(), true),
+        ([1, 12, 4, 131], 8, 3, z(1, 1), false),
+        ([1, 4, 3, 140], 4, 3, z(1, 0), true),
     ]
 }
 
@@ -134,6 +139,63 @@ fn gradients_match_finite_differences() -> TestResult {
             1e-6,
         )?;
         assert!(rep.passed(), "{spec:?}: {rep}");
+    }
+    Ok(())
+}
+
+/// The f32 gradients of a shallow layer (the direct kernels) against central differences of
+/// `Σ conv(x, w, b)·R` in f32, at 24 entries each of x and w: the function is nearly linear, so a
+/// step of 1e-2 leaves an error of about rounding / step.
+#[test]
+fn direct_kernel_gradients_match_finite_differences_in_f32() -> TestResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let spec = ConvSpec::reflect(1).with_elu();
+    let x = random(&mut rng, &[1, 8, 4, 136], DType::F32)?;
+    let w = (random(&mut rng, &[8, 8, 3, 3], DType::F32)? * 0.2)?;
+    let b = random(&mut rng, &[8], DType::F32)?;
+    let r = random(&mut rng, &[1, 8, 4, 136], DType::F32)?;
+    let loss = |x: &Tensor, w: &Tensor| -> candle_core::Result<f64> {
+        let y = conv2d(x, w, Some(&b), spec)?;
+        (y.to_dtype(DType::F64)? * r.to_dtype(DType::F64)?)?
+            .sum_all()?
+            .to_scalar::<f64>()
+    };
+    let (xv, wv) = (Var::from_tensor(&x)?, Var::from_tensor(&w)?);
+    let grads = (conv2d(xv.as_tensor(), wv.as_tensor(), Some(&b), spec)? * &r)?
+        .sum_all()?
+        .backward()?;
+    let eps = 1e-2f32;
+    for (which, t) in [("x", &x), ("w", &w)] {
+        let analytic: Vec<f32> = grads
+            .get(if which == "x" {
+                xv.as_tensor()
+            } else {
+                wv.as_tensor()
+            })
+            .unwrap()
+            .flatten_all()?
+            .to_vec1()?;
+        let base: Vec<f32> = t.flatten_all()?.to_vec1()?;
+        for _ in 0..24 {
+            let i = rng.gen_range(0..base.len());
+            let shifted = |d: f32| -> candle_core::Result<f64> {
+                let mut v = base.clone();
+                v[i] += d;
+                let t = Tensor::from_vec(v, t.dims(), &Device::Cpu)?;
+                if which == "x" {
+                    loss(&t, &w)
+                } else {
+                    loss(&x, &t)
+                }
+            };
+            let numeric = (shifted(eps)? - shifted(-eps)?) / (2.0 * eps as f64);
+            let err = (numeric - analytic[i] as f64).abs();
+            assert!(
+                err < 2e-3 * (1.0 + numeric.abs()),
+                "d/d{which}[{i}]: analytic {} numeric {numeric}",
+                analytic[i]
+            );
+        }
     }
     Ok(())
 }

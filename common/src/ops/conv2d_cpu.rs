@@ -13,7 +13,9 @@
 //! deep layers (many output channels, few pixels a row) instead go image by image with the threads
 //! inside the GEMM ([`Split`]).
 
+use super::conv2d_direct as direct;
 use super::cpu_kernel::Real;
+use super::elu_cpu::elu_in_place;
 use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
 
@@ -56,7 +58,7 @@ impl ConvGeometry {
 
 /// Source index of padded position `i − pad` along an axis of `n`, or `None` for a zero.
 #[inline]
-fn source_index(i: usize, pad: usize, n: usize, reflect: bool) -> Option<usize> {
+pub(super) fn source_index(i: usize, pad: usize, n: usize, reflect: bool) -> Option<usize> {
     let j = i as isize - pad as isize;
     if j >= 0 && (j as usize) < n {
         Some(j as usize)
@@ -265,8 +267,49 @@ pub(crate) fn forward<T: Real>(
     g: &ConvGeometry,
     elu: bool,
 ) -> Vec<T> {
+    if uses_direct(g, Pass::Forward) {
+        let bias32 = match bias {
+            None => Some(None),
+            Some(b) => T::as_f32(b).map(Some),
+        };
+        if let (Some(x), Some(w), Some(bias)) = (T::as_f32(x), T::as_f32(w), bias32) {
+            if let Some(out) = T::from_f32_vec(direct::forward(x, w, bias, g, elu)) {
+                return out;
+            }
+        }
+    }
+    forward_im2col(x, w, bias, g, elu)
+}
+
+/// [`forward`] through im2col + GEMM.
+pub(super) fn forward_im2col<T: Real>(
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    g: &ConvGeometry,
+    elu: bool,
+) -> Vec<T> {
     forward_with(x, w, bias, g, elu, Split::of(g, Pass::Forward))
 }
+
+/// Whether a pass of this geometry goes through the direct kernels ([`direct`], f32 only): the
+/// shallow layers, up to [`DIRECT_MAX_CO`] output channels on rows of at least [`DIRECT_MIN_WO`]
+/// pixels (the decoder's three finest scales and the encoder's first layer at 640×192). Measured
+/// with `conv_layers`: there the forward and the input gradient take 0.5–0.8× the im2col time
+/// (the input gradient, whose GEMM has only `Co` terms per column, 0.4×); with more channels or
+/// fewer pixels a row, the GEMM is as fast or faster.
+fn uses_direct(g: &ConvGeometry, pass: Pass) -> bool {
+    let takes = match pass {
+        Pass::Forward => direct::takes_forward(g),
+        Pass::Backward => direct::takes_grad_input(g),
+    };
+    takes && g.co <= DIRECT_MAX_CO && g.wo() >= DIRECT_MIN_WO && direct::available()
+}
+
+/// See [`uses_direct`].
+const DIRECT_MAX_CO: usize = 64;
+/// See [`uses_direct`].
+const DIRECT_MIN_WO: usize = 128;
 
 fn forward_with<T: Real>(
     x: &[T],
@@ -424,15 +467,6 @@ fn forward_tiled<T: Real>(
     );
 }
 
-/// ELU(α = 1) in place.
-fn elu_in_place<T: Real>(v: &mut [T]) {
-    for v in v {
-        if *v <= T::ZERO {
-            *v = v.exp_m1();
-        }
-    }
-}
-
 /// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:
 /// `dz = dy` where `y > 0`, `dy·(y + 1)` (= `dy·exp(z)`) elsewhere.
 pub(crate) fn grad_before_elu<T: Real>(grad: &[T], y: &[T]) -> Vec<T> {
@@ -555,6 +589,18 @@ fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split
 
 /// Input gradient `[b, ci, h, w]` = `col2im(Wᵀ · dY_b)` per batch element.
 pub(crate) fn grad_input<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
+    if uses_direct(g, Pass::Backward) {
+        if let (Some(w), Some(dz)) = (T::as_f32(w), T::as_f32(grad)) {
+            if let Some(dx) = T::from_f32_vec(direct::grad_input(w, dz, g)) {
+                return dx;
+            }
+        }
+    }
+    grad_input_im2col(w, grad, g)
+}
+
+/// [`grad_input`] through GEMM + col2im.
+pub(super) fn grad_input_im2col<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) -> Vec<T> {
     grad_input_with(w, grad, g, Split::of(g, Pass::Backward))
 }
 
@@ -788,6 +834,33 @@ mod tests {
         let dec0_1 = layer(16, 16, 192, 640);
         assert_eq!(Split::of(&dec0_1, Pass::Forward), Split::Tiles { rows: 1 });
         assert_eq!(Split::of(&dec0_1, Pass::Backward), Split::Tiles { rows: 1 });
+    }
+
+    /// The direct kernels take the forward and input gradient of the shallow 3×3 stride-1 layers
+    /// (the decoder's finest three scales and the encoder's first at 640×192), not the deep ones,
+    /// the narrow images or other kernels.
+    #[test]
+    fn shallow_layers_on_wide_rows_use_the_direct_kernels() {
+        let layer = |ci, co, h, w| square((1, ci, co), (h, w), 3, (1, 1, true));
+        let want = direct::available();
+        for g in [
+            layer(16, 16, 192, 640),
+            layer(96, 32, 96, 320),
+            layer(128, 64, 48, 160),
+            layer(64, 64, 48, 160),
+        ] {
+            assert_eq!(uses_direct(&g, Pass::Forward), want, "{g:?}");
+            assert_eq!(uses_direct(&g, Pass::Backward), want, "{g:?}");
+        }
+        for g in [
+            layer(256, 128, 24, 80),
+            layer(128, 64, 24, 80),
+            layer(16, 1, 192, 640),
+            square((1, 3, 64), (192, 640), 7, (2, 3, false)),
+            square((1, 64, 64), (96, 320), 3, (2, 1, false)),
+        ] {
+            assert!(!uses_direct(&g, Pass::Forward), "{g:?}");
+        }
     }
 
     /// im2col, with its shifted and strided copies of the unpadded columns, gives the definition's

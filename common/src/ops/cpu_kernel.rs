@@ -29,6 +29,12 @@ pub(crate) trait Real:
     /// `exp(self) − 1`, accurate near 0.
     fn exp_m1(self) -> Self;
     fn sqrt(self) -> Self;
+    /// The slice as `f32`, if `Self` is `f32` (for the kernels written for f32 only).
+    fn as_f32(s: &[Self]) -> Option<&[f32]>;
+    /// The mutable slice as `f32`, if `Self` is `f32`.
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]>;
+    /// The vector as `Vec<Self>`, if `Self` is `f32`.
+    fn from_f32_vec(v: Vec<f32>) -> Option<Vec<Self>>;
 }
 
 impl Real for f32 {
@@ -46,6 +52,15 @@ impl Real for f32 {
     fn sqrt(self) -> Self {
         self.sqrt()
     }
+    fn as_f32(s: &[f32]) -> Option<&[f32]> {
+        Some(s)
+    }
+    fn as_f32_mut(s: &mut [f32]) -> Option<&mut [f32]> {
+        Some(s)
+    }
+    fn from_f32_vec(v: Vec<f32>) -> Option<Vec<f32>> {
+        Some(v)
+    }
 }
 
 impl Real for f64 {
@@ -62,6 +77,27 @@ impl Real for f64 {
     }
     fn sqrt(self) -> Self {
         self.sqrt()
+    }
+    fn as_f32(_: &[f64]) -> Option<&[f32]> {
+        None
+    }
+    fn as_f32_mut(_: &mut [f64]) -> Option<&mut [f32]> {
+        None
+    }
+    fn from_f32_vec(_: Vec<f32>) -> Option<Vec<f64>> {
+        None
+    }
+}
+
+/// Whether this CPU has AVX2 and FMA, which the vectorised f32 kernels need (x86-64 only).
+pub(crate) fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
