@@ -25,6 +25,8 @@ type Layer = (
 );
 
 fn main() -> candle_core::Result<()> {
+    // The worker's allocator settings: freed blocks are reused, not page-faulted in again.
+    mdd_common::allocator::keep_freed_memory();
     let b: usize = std::env::var("B")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -11,7 +11,8 @@
 //! L2 cache, one rayon task per tile with a buffer per worker thread, and the input gradient's
 //! tiles add their columns straight onto `dx` in phases of tiles whose input rows are disjoint. The
 //! deep layers (many output channels, few pixels a row) instead go image by image with the threads
-//! inside the GEMM ([`Split`]).
+//! inside the GEMM ([`Split`]). In f32 on AVX2 + FMA, the forward and input gradient of the shallow
+//! 3×3 stride-1 layers go to the direct kernels of [`direct`] instead ([`uses_direct`]).
 
 use super::conv2d_direct as direct;
 use super::cpu_kernel::Real;

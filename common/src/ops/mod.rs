@@ -8,8 +8,8 @@
 //!   and [`sample_bilinear_composite`], the same function built from candle ops (test oracle and
 //!   fallback on non-CPU devices).
 //! * [`conv2d`]: the networks' convolution (zero or reflection padding, bias, fused ELU), a
-//!   custom op with im2col + GEMM kernels on the CPU and [`conv2d_composite`] (candle's
-//!   `conv2d`) as its oracle and fallback.
+//!   custom op with im2col + GEMM kernels on the CPU (direct AVX2 kernels for the shallow 3×3
+//!   layers in f32) and [`conv2d_composite`] (candle's `conv2d`) as its oracle and fallback.
 //! * [`batch_norm_train`] / [`batch_norm_eval`]: `BatchNorm2d` (optionally fused with ReLU), a
 //!   custom op with a hand-written backward on the CPU, [`batch_norm_train_composite`] as oracle.
 //! * [`reflect_pad2d`]: PyTorch `ReflectionPad2d`.
