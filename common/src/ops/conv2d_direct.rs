@@ -513,6 +513,36 @@ mod tests {
         }
     }
 
+    /// The direct kernels give the same bits on 1, 2, 3 or 8 threads (every output is computed by
+    /// one task, the reflection's padding rows added in a fixed order).
+    #[test]
+    fn direct_results_do_not_depend_on_the_thread_count() {
+        if !available() {
+            eprintln!("no AVX2 + FMA: the direct kernels are not used on this CPU");
+            return;
+        }
+        let g = geometry((3, 8, 8), (30, 40), 1, true);
+        let x = values(g.b * g.ci * g.h * g.w, 0.37);
+        let w = values(g.co * g.ci * 9, 0.53);
+        let dz: Vec<f32> = values(g.b * g.co * g.ho() * g.wo(), 0.71)
+            .into_iter()
+            .map(|v| v * 1e3)
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool");
+            pool.install(|| (forward(&x, &w, None, &g, true), grad_input(&w, &dz, &g)))
+        };
+        let one = run(1);
+        for threads in [2, 3, 8] {
+            let other = run(threads);
+            assert!(one.0 == other.0, "forward on {threads} threads");
+            assert!(one.1 == other.1, "input gradient on {threads} threads");
+        }
+    }
+
     #[test]
     fn bands_cover_the_rows() {
         assert_eq!(band_rows(16, 642, 192), 4);
