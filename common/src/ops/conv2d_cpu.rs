@@ -15,7 +15,7 @@
 //! 3×3 stride-1 layers go to the direct kernels of [`direct`] instead ([`uses_direct`]).
 
 use super::conv2d_direct as direct;
-use super::cpu_kernel::Real;
+use super::cpu_kernel::{has_avx2_fma, Real};
 use super::elu_cpu::elu_in_place;
 use super::gemm::{matmul, matmul_serial, View};
 use rayon::prelude::*;
@@ -304,7 +304,7 @@ fn uses_direct(g: &ConvGeometry, pass: Pass) -> bool {
         Pass::Forward => direct::takes_forward(g),
         Pass::Backward => direct::takes_grad_input(g),
     };
-    takes && g.co <= DIRECT_MAX_CO && g.wo() >= DIRECT_MIN_WO && direct::available()
+    takes && g.co <= DIRECT_MAX_CO && g.wo() >= DIRECT_MIN_WO && has_avx2_fma()
 }
 
 /// See [`uses_direct`].
@@ -700,30 +700,32 @@ fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split)
     dx
 }
 
+/// The geometry of a square `k × k` kernel: `b` images of `ci` channels `h × w` to `co` channels
+/// (for the tests).
+#[cfg(test)]
+pub(super) fn square(
+    (b, ci, co): (usize, usize, usize),
+    (h, w): (usize, usize),
+    k: usize,
+    (stride, pad, reflect): (usize, usize, bool),
+) -> ConvGeometry {
+    ConvGeometry {
+        b,
+        ci,
+        h,
+        w,
+        co,
+        kh: k,
+        kw: k,
+        stride,
+        pad,
+        reflect,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The geometry of a square `k × k` kernel: `b` images of `ci` channels `h × w` to `co` channels.
-    fn square(
-        (b, ci, co): (usize, usize, usize),
-        (h, w): (usize, usize),
-        k: usize,
-        (stride, pad, reflect): (usize, usize, bool),
-    ) -> ConvGeometry {
-        ConvGeometry {
-            b,
-            ci,
-            h,
-            w,
-            co,
-            kh: k,
-            kw: k,
-            stride,
-            pad,
-            reflect,
-        }
-    }
 
     #[test]
     fn source_indices_zero_and_reflect() {
@@ -843,7 +845,7 @@ mod tests {
     #[test]
     fn shallow_layers_on_wide_rows_use_the_direct_kernels() {
         let layer = |ci, co, h, w| square((1, ci, co), (h, w), 3, (1, 1, true));
-        let want = direct::available();
+        let want = has_avx2_fma();
         for g in [
             layer(16, 16, 192, 640),
             layer(96, 32, 96, 320),

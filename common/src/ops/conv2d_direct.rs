@@ -31,11 +31,6 @@ type ChanWeights = [f32; TAPS * CB];
 /// Floats of one band of padded input rows (all channels): about half the core's L2 cache.
 const BAND_FLOATS: usize = 65536;
 
-/// Whether this CPU runs the direct kernels (x86-64 with AVX2 and FMA).
-pub(crate) fn available() -> bool {
-    has_avx2_fma()
-}
-
 /// Whether the geometry is one the direct forward takes: 3×3, stride 1, output channels in
 /// blocks of [`CB`].
 pub(crate) fn takes_forward(g: &ConvGeometry) -> bool {
@@ -168,6 +163,32 @@ fn block<const V: usize>(
     }
 }
 
+/// The bias of output-channel block `b` (zeros without a bias).
+fn block_bias(bias: Option<&[f32]>, b: usize) -> [f32; CB] {
+    let mut v = [0.0; CB];
+    if let Some(bias) = bias {
+        v.copy_from_slice(&bias[b * CB..(b + 1) * CB]);
+    }
+    v
+}
+
+/// The register blocks of `8·V` pixels at `ox` of output row `r`, one per block of output channels
+/// (`w` holds `cin` entries per block).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn blocks_at<const V: usize>(
+    band: &Band<'_>,
+    w: &[ChanWeights],
+    bias: Option<&[f32]>,
+    (r, ox): (usize, usize),
+    out: &mut [f32],
+) {
+    for (b, wb) in w.chunks_exact(band.cin).enumerate() {
+        block::<V>(band, wb, block_bias(bias, b), (r, ox, b * CB), out);
+    }
+}
+
 /// The valid 3×3 correlation of a band (`cin` planes of `rows` rows of `win` floats) with packed
 /// weights, plus `bias`, into `out` `[cout][rows − 2][win − 2]`.
 #[cfg(target_arch = "x86_64")]
@@ -177,57 +198,26 @@ fn correlate(band: &Band<'_>, w: &[ChanWeights], bias: Option<&[f32]>, out: &mut
     let (rows_out, wout) = (band.rows - 2, win - 2);
     let blocks = w.len() / cin;
     assert!(band.data.len() >= cin * band.rows * win && out.len() >= blocks * CB * rows_out * wout);
-    let bias_of = |b: usize| -> [f32; CB] {
-        let mut v = [0.0; CB];
-        if let Some(bias) = bias {
-            v.copy_from_slice(&bias[b * CB..(b + 1) * CB]);
-        }
-        v
-    };
     for r in 0..rows_out {
         let mut ox = 0;
         // Pixel blocks outside, channel blocks inside: the block's input stays in the L1 cache.
         while ox + 8 * NV <= wout {
-            for b in 0..blocks {
-                block::<NV>(
-                    band,
-                    &w[b * cin..(b + 1) * cin],
-                    bias_of(b),
-                    (r, ox, b * CB),
-                    out,
-                );
-            }
+            blocks_at::<NV>(band, w, bias, (r, ox), out);
             ox += 8 * NV;
         }
         // The rest in blocks of 16 and 8 pixels (fewer independent sums: slower per pixel).
         if ox + 16 <= wout {
-            for b in 0..blocks {
-                block::<2>(
-                    band,
-                    &w[b * cin..(b + 1) * cin],
-                    bias_of(b),
-                    (r, ox, b * CB),
-                    out,
-                );
-            }
+            blocks_at::<2>(band, w, bias, (r, ox), out);
             ox += 16;
         }
         if ox + 8 <= wout {
-            for b in 0..blocks {
-                block::<1>(
-                    band,
-                    &w[b * cin..(b + 1) * cin],
-                    bias_of(b),
-                    (r, ox, b * CB),
-                    out,
-                );
-            }
+            blocks_at::<1>(band, w, bias, (r, ox), out);
             ox += 8;
         }
         // The last pixels of the row, fewer than 8, one at a time.
         for px in ox..wout {
             for b in 0..blocks {
-                let mut acc = bias_of(b);
+                let mut acc = block_bias(bias, b);
                 for (chan, wc) in band.data.chunks_exact(band.rows * win).zip(&w[b * cin..]) {
                     for tap in 0..TAPS {
                         let x = chan[(r + tap / 3) * win + px + tap % 3];
@@ -246,7 +236,7 @@ fn correlate(band: &Band<'_>, w: &[ChanWeights], bias: Option<&[f32]>, out: &mut
 
 #[cfg(not(target_arch = "x86_64"))]
 fn correlate(_: &Band<'_>, _: &[ChanWeights], _: Option<&[f32]>, _: &mut [f32]) {
-    unreachable!("the direct kernels run only where `available()`")
+    unreachable!("the direct kernels run only where `has_avx2_fma()`")
 }
 
 /// Output rows per band: the band's padded rows (all channels) fill about [`BAND_FLOATS`], at least
@@ -260,7 +250,7 @@ fn band_rows(cin: usize, win: usize, rows: usize) -> usize {
 
 /// Runs [`correlate`], which needs AVX2 and FMA.
 fn correlate_checked(band: &Band<'_>, w: &[ChanWeights], bias: Option<&[f32]>, out: &mut [f32]) {
-    assert!(available(), "the direct convolution needs AVX2 and FMA");
+    assert!(has_avx2_fma(), "the direct convolution needs AVX2 and FMA");
     // SAFETY: the CPU has AVX2 and FMA (asserted above), the only requirement of `correlate`.
     #[cfg(target_arch = "x86_64")]
     unsafe {
@@ -441,28 +431,8 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::conv2d_cpu;
+    use super::super::conv2d_cpu::{self, square};
     use super::*;
-
-    fn geometry(
-        (b, ci, co): (usize, usize, usize),
-        (h, w): (usize, usize),
-        pad: usize,
-        reflect: bool,
-    ) -> ConvGeometry {
-        ConvGeometry {
-            b,
-            ci,
-            h,
-            w,
-            co,
-            kh: 3,
-            kw: 3,
-            stride: 1,
-            pad,
-            reflect,
-        }
-    }
 
     fn values(n: usize, f: f64) -> Vec<f32> {
         (0..n).map(|i| ((i as f64 * f).sin()) as f32).collect()
@@ -481,7 +451,7 @@ mod tests {
     /// bands, the padding rows of the reflection folded back.
     #[test]
     fn direct_kernels_match_im2col() {
-        if !available() {
+        if !has_avx2_fma() {
             eprintln!("no AVX2 + FMA: the direct kernels are not used on this CPU");
             return;
         }
@@ -494,7 +464,7 @@ mod tests {
             ((1, 4, 4), (3, 3), 1, true),
             ((1, 16, 8), (40, 50), 1, true),
         ] {
-            let g = geometry(dims, hw, pad, reflect);
+            let g = square(dims, hw, 3, (1, pad, reflect));
             let x = values(g.b * g.ci * g.h * g.w, 0.37);
             let w = values(g.co * g.ci * 9, 0.53);
             let bias = values(g.co, 0.9);
@@ -517,11 +487,11 @@ mod tests {
     /// one task, the reflection's padding rows added in a fixed order).
     #[test]
     fn direct_results_do_not_depend_on_the_thread_count() {
-        if !available() {
+        if !has_avx2_fma() {
             eprintln!("no AVX2 + FMA: the direct kernels are not used on this CPU");
             return;
         }
-        let g = geometry((3, 8, 8), (30, 40), 1, true);
+        let g = square((3, 8, 8), (30, 40), 3, (1, 1, true));
         let x = values(g.b * g.ci * g.h * g.w, 0.37);
         let w = values(g.co * g.ci * 9, 0.53);
         let dz: Vec<f32> = values(g.b * g.co * g.ho() * g.wo(), 0.71)
