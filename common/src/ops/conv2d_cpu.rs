@@ -417,24 +417,11 @@ fn forward_tiled<T: Real>(
     elu: bool,
     out: &mut [T],
 ) {
-    let (k, p, wo, in_b) = (g.k(), g.p(), g.wo(), g.ci * g.in_plane());
+    let (k, wo, in_b) = (g.k(), g.wo(), g.ci * g.in_plane());
     let t = Tables::new(g);
-    let n_tiles = g.ho().div_ceil(rows);
     let tile_oy = |i: usize| i * rows..((i + 1) * rows).min(g.ho());
     // Each task's piece of every output plane, as disjoint slices of `out`.
-    let mut tasks: Vec<(usize, usize, Vec<&mut [T]>)> = Vec::with_capacity(g.b * n_tiles);
-    for (b, out_b) in out.chunks_exact_mut(g.co * p).enumerate() {
-        let first = tasks.len();
-        tasks.extend((0..n_tiles).map(|i| (b, i, Vec::with_capacity(g.co))));
-        for plane in out_b.chunks_exact_mut(p) {
-            let mut rest = plane;
-            for (task, i) in tasks[first..].iter_mut().zip(0..n_tiles) {
-                let (piece, tail) = std::mem::take(&mut rest).split_at_mut(tile_oy(i).len() * wo);
-                task.2.push(piece);
-                rest = tail;
-            }
-        }
-    }
+    let mut tasks = row_band_tasks(out, g.co, (g.ho(), wo), rows);
     tasks.par_iter_mut().for_each_init(
         || (Vec::new(), Vec::new()),
         |(col, o): &mut (Vec<T>, Vec<T>), (b, i, pieces)| {
@@ -466,6 +453,35 @@ fn forward_tiled<T: Real>(
             }
         },
     );
+}
+
+/// Splits every plane of `data` (planes of `rows_total × width`) into the bands of `band` rows,
+/// one task per `(image, band)`, each holding its piece of every plane of its image.
+pub(super) fn row_band_tasks<T>(
+    data: &mut [T],
+    planes: usize,
+    (rows_total, width): (usize, usize),
+    band: usize,
+) -> Vec<(usize, usize, Vec<&mut [T]>)> {
+    let n_bands = rows_total.div_ceil(band);
+    let mut tasks = Vec::with_capacity(data.len() / (planes * rows_total * width).max(1) * n_bands);
+    for (b, image) in data
+        .chunks_exact_mut(planes * rows_total * width)
+        .enumerate()
+    {
+        let first = tasks.len();
+        tasks.extend((0..n_bands).map(|i| (b, i, Vec::with_capacity(planes))));
+        for plane in image.chunks_exact_mut(rows_total * width) {
+            let mut rest = plane;
+            for (task, i) in tasks[first..].iter_mut().zip(0..n_bands) {
+                let n = (band.min(rows_total - i * band)) * width;
+                let (piece, tail) = std::mem::take(&mut rest).split_at_mut(n);
+                task.2.push(piece);
+                rest = tail;
+            }
+        }
+    }
+    tasks
 }
 
 /// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:

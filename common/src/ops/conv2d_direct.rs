@@ -10,7 +10,7 @@
 //!
 //! Layouts are those of [`super::conv2d_cpu`] (NCHW, weight `[Co, Ci, 3, 3]`).
 
-use super::conv2d_cpu::{source_index, ConvGeometry};
+use super::conv2d_cpu::{row_band_tasks, source_index, ConvGeometry};
 use super::cpu_kernel::has_avx2_fma;
 use super::elu_cpu::elu_in_place;
 use rayon::prelude::*;
@@ -260,35 +260,6 @@ fn correlate_checked(band: &Band<'_>, w: &[ChanWeights], bias: Option<&[f32]>, o
     correlate(band, w, bias, out);
 }
 
-/// Splits every plane of `data` (planes of `rows_total × width`) into the bands of `band` rows,
-/// one task per `(image, band)`, each holding its piece of every plane of its image.
-fn band_tasks(
-    data: &mut [f32],
-    planes: usize,
-    (rows_total, width): (usize, usize),
-    band: usize,
-) -> Vec<(usize, usize, Vec<&mut [f32]>)> {
-    let n_bands = rows_total.div_ceil(band);
-    let mut tasks = Vec::with_capacity(data.len() / (planes * rows_total * width).max(1) * n_bands);
-    for (b, image) in data
-        .chunks_exact_mut(planes * rows_total * width)
-        .enumerate()
-    {
-        let first = tasks.len();
-        tasks.extend((0..n_bands).map(|i| (b, i, Vec::with_capacity(planes))));
-        for plane in image.chunks_exact_mut(rows_total * width) {
-            let mut rest = plane;
-            for (task, i) in tasks[first..].iter_mut().zip(0..n_bands) {
-                let n = (band.min(rows_total - i * band)) * width;
-                let (piece, tail) = std::mem::take(&mut rest).split_at_mut(n);
-                task.2.push(piece);
-                rest = tail;
-            }
-        }
-    }
-    tasks
-}
-
 /// Forward: `x` `[b, ci, h, w]`, `w` `[co, ci, 3, 3]`, optional bias `[co]`, to `[b, co, ho, wo]`;
 /// with `elu`, ELU(α = 1) of the result. The geometry must be one [`takes_forward`] accepts.
 pub(crate) fn forward(
@@ -310,7 +281,7 @@ pub(crate) fn forward(
     let packed = pack(g.co, g.ci, |o, i, tap| w[(o * g.ci + i) * TAPS + tap]);
     let rows = band_rows(g.ci, win, ho);
     let in_b = g.ci * g.h * g.w;
-    let mut tasks = band_tasks(&mut out, g.co, (ho, wo), rows);
+    let mut tasks = row_band_tasks(&mut out, g.co, (ho, wo), rows);
     tasks.par_iter_mut().for_each_init(
         || (Vec::new(), Vec::new()),
         |(band, tile): &mut (Vec<f32>, Vec<f32>), (b, i, pieces)| {
@@ -383,7 +354,7 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
     let out_b = g.co * ho * wo;
     // The padded row u = iy + pad of every input row iy, by bands of input rows.
     let rows = band_rows(g.co, win, g.h);
-    let mut tasks = band_tasks(&mut dx, g.ci, (g.h, g.w), rows);
+    let mut tasks = row_band_tasks(&mut dx, g.ci, (g.h, g.w), rows);
     let padded_rows = |band: &mut Vec<f32>, tile: &mut Vec<f32>, b: usize, u0: usize, n: usize| {
         // Padded-input rows u0 .. u0 + n read dz rows u0 − 2 .. u0 + n (zero outside).
         let dz_b = &dz[b * out_b..(b + 1) * out_b];
@@ -519,7 +490,7 @@ mod tests {
         assert_eq!(band_rows(512, 322, 96), 1);
         assert_eq!(band_rows(1, 10, 3), 3);
         let mut data = vec![0.0; 2 * 3 * 5 * 4];
-        let tasks = band_tasks(&mut data, 3, (5, 4), 2);
+        let tasks = row_band_tasks(&mut data, 3, (5, 4), 2);
         assert_eq!(tasks.len(), 2 * 3);
         assert!(tasks
             .iter()
