@@ -7,7 +7,7 @@ use super::batch_norm::BatchNorm2d;
 use super::conv::Conv;
 use super::scaled_channels;
 use crate::init::kaiming_fan_out;
-use crate::ops::{max_pool3x3_s2, ConvSpec};
+use crate::ops::{add_relu, max_pool3x3_s2, ConvSpec};
 
 /// Shape of the encoder.
 #[derive(Clone, Debug, PartialEq)]
@@ -81,7 +81,7 @@ impl ModuleT for BasicBlock {
             Some((c, b)) => b.forward_t(&c.forward(x)?, train, false)?,
             None => x.clone(),
         };
-        (y + skip)?.relu()
+        add_relu(&y, &skip)
     }
 }
 

@@ -25,10 +25,13 @@
 //! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
 //!   on the CPU, with [`max_pool3x3_s2_composite`] (strided views + `maximum`) as its oracle and
 //!   fallback.
+//! * [`add_relu`]: the ResNet block's residual join `relu(y + skip)` as one custom op on the CPU,
+//!   with [`add_relu_composite`] (candle's `add` and `relu`) as its oracle and fallback.
 //! * [`adam_update_in_place`]: Adam's update of one parameter as in-place passes over its data
 //!   (not differentiable: the optimiser's step), with `optim::composite_update` as its oracle.
 
 mod adam_update;
+mod add_relu;
 mod batch_norm;
 mod batch_norm_cpu;
 mod box_filter;
@@ -54,6 +57,7 @@ mod upsample_concat;
 mod upsample_concat_cpu;
 
 pub use adam_update::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
+pub use add_relu::{add_relu, add_relu_composite};
 pub use batch_norm::{
     batch_norm_eval, batch_norm_eval_composite, batch_norm_train, batch_norm_train_composite,
     BatchStats,
