@@ -487,15 +487,12 @@ pub(super) fn row_band_tasks<T>(
 /// The gradient before the fused ELU, from the output gradient and the ELU's output `y`:
 /// `dz = dy` where `y > 0`, `dy·(y + 1)` (= `dy·exp(z)`) elsewhere.
 pub(crate) fn grad_before_elu<T: Real>(grad: &[T], y: &[T]) -> Vec<T> {
-    let mut out = vec![T::ZERO; grad.len()];
-    out.par_chunks_mut(1 << 14)
-        .zip(grad.par_chunks(1 << 14).zip(y.par_chunks(1 << 14)))
-        .for_each(|(o, (g, y))| {
-            for ((o, &g), &y) in o.iter_mut().zip(g).zip(y) {
-                *o = if y > T::ZERO { g } else { g * (y + T::ONE) };
-            }
-        });
-    out
+    // Collected in parallel straight into the result (no zero-filled buffer first).
+    grad.par_iter()
+        .with_min_len(1 << 14)
+        .zip(y.par_iter())
+        .map(|(&g, &y)| if y > T::ZERO { g } else { g * (y + T::ONE) })
+        .collect()
 }
 
 /// Bias gradient `[co]`: the output gradient summed over batch and pixels.
@@ -918,6 +915,16 @@ mod tests {
                 };
                 let got = col[((ky * k + kx) * ho + oy) * wo + ox];
                 assert_eq!(got, want, "{g:?} at ky {ky} kx {kx} oy {oy} ox {ox}");
+            }
+            // A tile of output rows (as the tiled kernels ask for) is the same part of every row.
+            for oy in [0..1, 1..ho, ho / 2..ho, 1..ho.min(3)] {
+                let n = oy.len() * wo;
+                let mut tile = vec![f64::NAN; k * k * n];
+                im2col_plane_rows(&x, &mut tile, &g, &t, oy.clone());
+                for (r, got) in tile.chunks_exact(n).enumerate() {
+                    let want = &col[r * ho * wo + oy.start * wo..][..n];
+                    assert_eq!(got, want, "{g:?} rows {oy:?}, kernel offset {r}");
+                }
             }
         }
     }
