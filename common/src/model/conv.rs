@@ -36,6 +36,17 @@ impl Module for Conv {
     }
 }
 
+impl Conv {
+    /// The convolution of `upsample2x_concat(x, skip)`, in one op when it has a bias
+    /// ([`crate::ops::upsample2x_concat_conv2d`]).
+    pub fn forward_upsampled(&self, x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
+        match &self.bias {
+            Some(b) => crate::ops::upsample2x_concat_conv2d(x, skip, &self.weight, b, self.spec),
+            None => self.forward(&crate::ops::upsample2x_concat(x, skip)?),
+        }
+    }
+}
+
 /// A zero-padded convolution with PyTorch's default initialisation.
 pub fn conv2d(
     c_in: usize,
@@ -123,5 +134,12 @@ impl ConvBlock {
 impl Module for ConvBlock {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.conv.forward(x)
+    }
+}
+
+impl ConvBlock {
+    /// The block on `upsample2x_concat(x, skip)` (the decoder's `upconv_i_1`), in one op.
+    pub fn forward_upsampled(&self, x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
+        self.conv.forward_upsampled(x, skip)
     }
 }

@@ -6,7 +6,6 @@ use candle_nn::VarBuilder;
 
 use super::conv::{Conv3x3, ConvBlock};
 use super::scaled_channels;
-use crate::ops::upsample2x_concat;
 
 /// Initial bias of the disparity heads: sigmoid(−4.6) ≈ 0.01, i.e. about 9 m through disp_to_depth(0.1, 100),
 /// instead of the 0.2 m that a zero-centred head gives. Both branches work in metres (LiDAR, the rig's real
@@ -90,8 +89,7 @@ impl DepthDecoder {
         for (k, i) in (0..5).rev().enumerate() {
             x = self.upconv0[k].forward(&x)?;
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
-            x = upsample2x_concat(&x, skip)?;
-            x = self.upconv1[k].forward(&x)?;
+            x = self.upconv1[k].forward_upsampled(&x, skip)?;
             if let Some(head) = &self.heads[k] {
                 let y = head.forward(&x)?;
                 outs[i] = Some(match self.output {

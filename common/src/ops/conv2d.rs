@@ -101,7 +101,17 @@ pub fn conv2d_composite(
 
 /// Checks the shapes and returns the sizes of the problem.
 fn geometry(x: &Tensor, w: &Tensor, bias: Option<&Tensor>, spec: ConvSpec) -> Result<ConvGeometry> {
-    let (b, ci, h, wd) = match x.dims() {
+    conv_geometry(x.dims(), w, bias, spec)
+}
+
+/// [`geometry`] for an input of shape `x_dims` (one that is not a tensor of its own).
+pub(super) fn conv_geometry(
+    x_dims: &[usize],
+    w: &Tensor,
+    bias: Option<&Tensor>,
+    spec: ConvSpec,
+) -> Result<ConvGeometry> {
+    let (b, ci, h, wd) = match x_dims {
         &[b, c, h, w] => (b, c, h, w),
         got => Err(OpsError::Shape {
             op: OP,
@@ -273,41 +283,55 @@ impl Conv2dOp {
         let g = geometry_of(x.layout(), w.layout(), self.spec);
         let grad = grad.contiguous()?;
         let (gs, gl) = grad.storage_and_layout();
-        let dy = cpu_slice::<T>(OP, &gs, gl)?;
-        let before_elu;
-        let dz: &[T] = if self.spec.elu {
-            let (rs, rl) = res.storage_and_layout();
-            before_elu = conv2d_cpu::grad_before_elu(dy, cpu_slice::<T>(OP, &rs, rl)?);
-            &before_elu
-        } else {
-            dy
-        };
-        let db = if need_b {
-            let b = bias.expect("need_b implies a bias");
-            Some(Tensor::from_vec(
-                conv2d_cpu::grad_bias(dz, &g),
-                b.shape(),
-                b.device(),
-            )?)
-        } else {
-            None
-        };
-        let dw = if need_w {
-            let (xs, xl) = x.storage_and_layout();
-            let v = conv2d_cpu::grad_weight(cpu_slice::<T>(OP, &xs, xl)?, dz, &g);
-            Some(Tensor::from_vec(v, w.shape(), w.device())?)
-        } else {
-            None
-        };
-        let dx = if need_x {
-            let (ws, wl) = w.storage_and_layout();
-            let v = conv2d_cpu::grad_input(cpu_slice::<T>(OP, &ws, wl)?, dz, &g);
-            Some(Tensor::from_vec(v, x.shape(), x.device())?)
-        } else {
-            None
+        let (rs, rl) = res.storage_and_layout();
+        let (xs, xl) = x.storage_and_layout();
+        let (ws, wl) = w.storage_and_layout();
+        let (dx, dw, db) = grads_from_slices(
+            cpu_slice::<T>(OP, &xs, xl)?,
+            cpu_slice::<T>(OP, &ws, wl)?,
+            cpu_slice::<T>(OP, &gs, gl)?,
+            cpu_slice::<T>(OP, &rs, rl)?,
+            &g,
+            self.spec.elu,
+            (need_x, need_w, need_b),
+        );
+        let dx = dx
+            .map(|v| Tensor::from_vec(v, x.shape(), x.device()))
+            .transpose()?;
+        let dw = dw
+            .map(|v| Tensor::from_vec(v, w.shape(), w.device()))
+            .transpose()?;
+        let db = match (db, bias) {
+            (Some(v), Some(b)) => Some(Tensor::from_vec(v, b.shape(), b.device())?),
+            _ => None,
         };
         Ok((dx, dw, db))
     }
+}
+
+/// The gradients of a convolution w.r.t. (input, weight, bias) from its input `x`, weight `w`,
+/// output gradient `dy` and output `y` (the ELU's, with `elu`), each where `need` asks for it.
+#[allow(clippy::type_complexity)]
+pub(super) fn grads_from_slices<T: Real>(
+    x: &[T],
+    w: &[T],
+    dy: &[T],
+    y: &[T],
+    g: &ConvGeometry,
+    elu: bool,
+    (need_x, need_w, need_b): (bool, bool, bool),
+) -> (Option<Vec<T>>, Option<Vec<T>>, Option<Vec<T>>) {
+    let before_elu;
+    let dz: &[T] = if elu {
+        before_elu = conv2d_cpu::grad_before_elu(dy, y);
+        &before_elu
+    } else {
+        dy
+    };
+    let db = need_b.then(|| conv2d_cpu::grad_bias(dz, g));
+    let dw = need_w.then(|| conv2d_cpu::grad_weight(x, dz, g));
+    let dx = need_x.then(|| conv2d_cpu::grad_input(w, dz, g));
+    (dx, dw, db)
 }
 
 impl CustomOp2 for Conv2dOp {

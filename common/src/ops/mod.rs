@@ -19,7 +19,9 @@
 //! * [`resize_bilinear`]: bilinear resize with `align_corners = false` (PyTorch
 //!   `F.interpolate(mode="bilinear")`), and [`upsample_nearest2x`].
 //! * [`upsample2x_concat`]: the decoder's nearest ×2 upsampling fused with its skip concatenation,
-//!   a custom op on the CPU with [`upsample2x_concat_composite`] as oracle and fallback.
+//!   a custom op on the CPU with [`upsample2x_concat_composite`] as oracle and fallback, and
+//!   [`upsample2x_concat_conv2d`], the same joined with the next [`conv2d`] into one op (the joined
+//!   input is then no node of candle's graph).
 //! * [`photometric_error_fused`]: Monodepth2's photometric error (SSIM + L1, channel mean) as one
 //!   custom op with a hand-written backward; `losses::photometric_error_composite` is its oracle.
 //! * [`max_pool3x3_s2`]: torchvision ResNet's 3×3 / stride 2 / padding 1 max-pool, a custom op
@@ -54,6 +56,7 @@ mod reflect_mean_cpu;
 mod reflect_pad;
 mod resize;
 mod upsample_concat;
+mod upsample_concat_conv;
 mod upsample_concat_cpu;
 
 pub use adam_update::{adam_in_place_available, adam_update_in_place, AdamCoefficients};
@@ -73,3 +76,4 @@ pub use reflect_mean::reflect_mean3x3;
 pub use reflect_pad::reflect_pad2d;
 pub use resize::{interpolation_matrix, resize_bilinear, upsample_nearest2x};
 pub use upsample_concat::{upsample2x_concat, upsample2x_concat_composite};
+pub use upsample_concat_conv::upsample2x_concat_conv2d;

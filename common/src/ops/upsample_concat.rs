@@ -15,7 +15,7 @@ const OP: &str = "upsample2x_concat";
 /// On the CPU (f32/f64) a custom op (`upsample_concat_cpu`); elsewhere, and as the test oracle,
 /// [`upsample2x_concat_composite`].
 pub fn upsample2x_concat(x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
-    check(x, skip)?;
+    upsample_dims(x, skip)?;
     let kernel =
         has_cpu_kernel(x) && skip.is_none_or(|s| s.dtype() == x.dtype() && s.device().is_cpu());
     if !kernel {
@@ -30,7 +30,7 @@ pub fn upsample2x_concat(x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
 
 /// The same from candle ops (`upsample_nearest2d` and `cat`).
 pub fn upsample2x_concat_composite(x: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
-    check(x, skip)?;
+    upsample_dims(x, skip)?;
     let (_, _, h, w) = x.dims4()?;
     let up = x.upsample_nearest2d(2 * h, 2 * w)?;
     match skip {
@@ -39,7 +39,8 @@ pub fn upsample2x_concat_composite(x: &Tensor, skip: Option<&Tensor>) -> Result<
     }
 }
 
-fn check(x: &Tensor, skip: Option<&Tensor>) -> Result<UpDims> {
+/// Checks the shapes and returns the sizes of the problem.
+pub(super) fn upsample_dims(x: &Tensor, skip: Option<&Tensor>) -> Result<UpDims> {
     let (b, c, h, w) = match x.dims() {
         &[b, c, h, w] => (b, c, h, w),
         got => Err(OpsError::Shape {
