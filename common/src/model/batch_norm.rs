@@ -2,10 +2,11 @@
 //! the unbiased batch variance), on the fused op [`crate::ops::batch_norm_train`], optionally with the ReLU
 //! that follows it. Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`.
 
-use candle_core::{Result, Tensor, Var};
+use candle_core::{Module, Result, Tensor, Var};
 use candle_nn::{Init, VarBuilder};
 
-use crate::ops::{batch_norm_eval, batch_norm_train};
+use super::conv::Conv;
+use crate::ops::{batch_norm_eval, batch_norm_train, conv2d_batch_norm_train, BatchStats};
 
 #[derive(Clone, Debug)]
 pub struct BatchNorm2d {
@@ -46,13 +47,43 @@ impl BatchNorm2d {
             );
         }
         let (y, stats) = batch_norm_train(x, &self.weight, &self.bias, self.eps, relu)?;
+        self.update_running(stats)?;
+        Ok(y)
+    }
+
+    /// This normalisation of `conv`'s output on `x` (a convolution without bias): in train mode one op
+    /// ([`conv2d_batch_norm_train`], the convolution's output no node of the graph of its own).
+    pub fn forward_conv_t(
+        &self,
+        conv: &Conv,
+        x: &Tensor,
+        train: bool,
+        relu: bool,
+    ) -> Result<Tensor> {
+        if !train || conv.bias().is_some() {
+            return self.forward_t(&conv.forward(x)?, train, relu);
+        }
+        let (y, stats) = conv2d_batch_norm_train(
+            x,
+            conv.weight(),
+            conv.spec(),
+            &self.weight,
+            &self.bias,
+            self.eps,
+            relu,
+        )?;
+        self.update_running(stats)?;
+        Ok(y)
+    }
+
+    /// The running averages after a train-mode batch with `stats` (momentum, unbiased variance).
+    fn update_running(&self, stats: BatchStats) -> Result<()> {
         let m = self.momentum;
         let n = stats.count as f64;
         let unbiased = n / (n - 1.0).max(1.0);
         let mean = ((self.running_mean.as_tensor() * (1.0 - m))? + (stats.mean * m)?)?;
         let var = ((self.running_var.as_tensor() * (1.0 - m))? + (stats.var * (m * unbiased))?)?;
         self.running_mean.set(&mean.detach())?;
-        self.running_var.set(&var.detach())?;
-        Ok(y)
+        self.running_var.set(&var.detach())
     }
 }

@@ -28,6 +28,10 @@ impl Conv {
     pub fn bias(&self) -> Option<&Tensor> {
         self.bias.as_ref()
     }
+
+    pub fn spec(&self) -> ConvSpec {
+        self.spec
+    }
 }
 
 impl Module for Conv {

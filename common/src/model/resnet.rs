@@ -1,6 +1,6 @@
 //! ResNet18 encoder in torchvision's layout and parameter names, returning Monodepth2's five feature maps.
 
-use candle_core::{Module, ModuleT, Result, Tensor};
+use candle_core::{ModuleT, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::batch_norm::BatchNorm2d;
@@ -75,10 +75,10 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let y = self.bn1.forward_t(&self.conv1.forward(x)?, train, true)?;
-        let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train, false)?;
+        let y = self.bn1.forward_conv_t(&self.conv1, x, train, true)?;
+        let y = self.bn2.forward_conv_t(&self.conv2, &y, train, false)?;
         let skip = match &self.downsample {
-            Some((c, b)) => b.forward_t(&c.forward(x)?, train, false)?,
+            Some((c, b)) => b.forward_conv_t(c, x, train, false)?,
             None => x.clone(),
         };
         add_relu(&y, &skip)
@@ -129,7 +129,7 @@ impl ResnetEncoder {
     /// `x`: RGB in [0, 1], [B, 3·n, H, W]; normalised here as (x − 0.45)/0.225 like Monodepth2.
     pub fn features(&self, x: &Tensor, train: bool) -> Result<Vec<Tensor>> {
         let x = ((x - 0.45)? / 0.225)?;
-        let f0 = self.bn1.forward_t(&self.conv1.forward(&x)?, train, true)?;
+        let f0 = self.bn1.forward_conv_t(&self.conv1, &x, train, true)?;
         let mut feats = vec![f0];
         let mut y = max_pool3x3_s2(&feats[0])?;
         for layer in &self.layers {

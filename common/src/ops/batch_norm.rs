@@ -149,7 +149,12 @@ fn fits_kernel(x: &Tensor, gamma: &Tensor, beta: &Tensor) -> bool {
 }
 
 fn check(x: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<NormDims> {
-    let (b, c, h, w) = match x.dims() {
+    norm_dims(x.dims(), gamma, beta)
+}
+
+/// [`check`] for an input of shape `x_dims` (one that is not a tensor of its own).
+pub(super) fn norm_dims(x_dims: &[usize], gamma: &Tensor, beta: &Tensor) -> Result<NormDims> {
+    let (b, c, h, w) = match x_dims {
         &[b, c, h, w] => (b, c, h, w),
         got => Err(OpsError::Shape {
             op: OP,
@@ -171,7 +176,7 @@ fn check(x: &Tensor, gamma: &Tensor, beta: &Tensor) -> Result<NormDims> {
     if b * h * w == 0 {
         Err(OpsError::Size {
             op: OP,
-            detail: format!("no elements per channel to normalise in {:?}", x.dims()),
+            detail: format!("no elements per channel to normalise in {x_dims:?}"),
         })?
     }
     Ok(NormDims { b, c, hw: h * w })

@@ -12,6 +12,9 @@
 //!   layers in f32) and [`conv2d_composite`] (candle's `conv2d`) as its oracle and fallback.
 //! * [`batch_norm_train`] / [`batch_norm_eval`]: `BatchNorm2d` (optionally fused with ReLU), a
 //!   custom op with a hand-written backward on the CPU, [`batch_norm_train_composite`] as oracle.
+//! * [`conv2d_batch_norm_train`]: the encoder's convolution and train-mode BatchNorm2d (+ ReLU) as
+//!   one custom op on the CPU (the convolution's output is then no node of candle's graph), with
+//!   the two ops as its oracle and fallback.
 //! * [`reflect_pad2d`]: PyTorch `ReflectionPad2d`.
 //! * [`box_filter3x3`]: the 3×3 stride-1 mean without padding (`AvgPool2d(3, 1)`), and
 //!   [`reflect_mean3x3`], SSIM's local mean (reflection pad by 1, then the 3×3 mean) fused into a
@@ -40,6 +43,7 @@ mod box_filter;
 mod conv2d;
 mod conv2d_cpu;
 mod conv2d_direct;
+mod conv_batch_norm;
 mod cpu_kernel;
 mod elu_cpu;
 mod error;
@@ -67,6 +71,7 @@ pub use batch_norm::{
 };
 pub use box_filter::box_filter3x3;
 pub use conv2d::{conv2d, conv2d_composite, ConvSpec, Padding};
+pub use conv_batch_norm::conv2d_batch_norm_train;
 pub use error::OpsError;
 pub use grid_sample::{sample_bilinear, sample_bilinear_custom};
 pub use grid_sample_composite::sample_bilinear_composite;
