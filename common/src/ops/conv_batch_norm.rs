@@ -10,7 +10,7 @@ use super::batch_norm::norm_dims;
 use super::batch_norm_cpu::{self, NormDims};
 use super::conv2d::{conv_geometry, grads_from_slices};
 use super::conv2d_cpu::{self, ConvGeometry};
-use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
+use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, KeptData, Real};
 use super::{batch_norm_train, conv2d, BatchStats, ConvSpec, OpsError};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 
@@ -46,14 +46,14 @@ pub fn conv2d_batch_norm_train(
         let (xs, xl) = x.storage_and_layout();
         let (ws, wl) = w.storage_and_layout();
         match x.dtype() {
-            DType::F32 => ConvOut::F32(conv2d_cpu::forward(
+            DType::F32 => KeptData::F32(conv2d_cpu::forward(
                 cpu_slice::<f32>(OP, &xs, xl)?,
                 cpu_slice::<f32>(OP, &ws, wl)?,
                 None,
                 &g,
                 false,
             )),
-            DType::F64 => ConvOut::F64(conv2d_cpu::forward(
+            DType::F64 => KeptData::F64(conv2d_cpu::forward(
                 cpu_slice::<f64>(OP, &xs, xl)?,
                 cpu_slice::<f64>(OP, &ws, wl)?,
                 None,
@@ -64,8 +64,8 @@ pub fn conv2d_batch_norm_train(
         }
     };
     let (mean, var) = match &conv {
-        ConvOut::F32(v) => batch_norm_cpu::channel_stats(v, d),
-        ConvOut::F64(v) => batch_norm_cpu::channel_stats(v, d),
+        KeptData::F32(v) => batch_norm_cpu::channel_stats(v, d),
+        KeptData::F64(v) => batch_norm_cpu::channel_stats(v, d),
     };
     let stats = BatchStats {
         mean: Tensor::new(mean.as_slice(), x.device())?.to_dtype(x.dtype())?,
@@ -85,20 +85,15 @@ pub fn conv2d_batch_norm_train(
     Ok((y, stats))
 }
 
-/// The convolution's output, kept for the normalisation's forward and backward: it lives as long
-/// as the op's node, as it did as a node of its own.
-enum ConvOut {
-    F32(Vec<f32>),
-    F64(Vec<f64>),
-}
-
 struct ConvBatchNorm {
     g: ConvGeometry,
     d: NormDims,
     mean: Vec<f64>,
     inv_std: Vec<f64>,
     relu: bool,
-    conv: ConvOut,
+    /// The convolution's output, kept for the normalisation's forward and backward: it lives as
+    /// long as the op's node, as it did as a node of its own.
+    conv: KeptData,
 }
 
 impl ConvBatchNorm {
@@ -186,8 +181,8 @@ impl CustomOp3 for ConvBatchNorm {
     ) -> Result<(CpuStorage, Shape)> {
         let shape = Shape::from((self.g.b, self.g.co, self.g.ho(), self.g.wo()));
         let out = match (&self.conv, s3) {
-            (ConvOut::F32(c), CpuStorage::F32(a)) => CpuStorage::F32(self.normalise(c, (a, l3))?),
-            (ConvOut::F64(c), CpuStorage::F64(a)) => CpuStorage::F64(self.normalise(c, (a, l3))?),
+            (KeptData::F32(c), CpuStorage::F32(a)) => CpuStorage::F32(self.normalise(c, (a, l3))?),
+            (KeptData::F64(c), CpuStorage::F64(a)) => CpuStorage::F64(self.normalise(c, (a, l3))?),
             _ => {
                 return Err(unsupported(
                     OP,
@@ -210,8 +205,8 @@ impl CustomOp3 for ConvBatchNorm {
             return Ok((None, None, None));
         }
         match (&self.conv, x.dtype()) {
-            (ConvOut::F32(c), DType::F32) => self.grads_t(c, (x, w, affine), res, grad),
-            (ConvOut::F64(c), DType::F64) => self.grads_t(c, (x, w, affine), res, grad),
+            (KeptData::F32(c), DType::F32) => self.grads_t(c, (x, w, affine), res, grad),
+            (KeptData::F64(c), DType::F64) => self.grads_t(c, (x, w, affine), res, grad),
             (_, dtype) => Err(OpsError::DType {
                 op: OP,
                 dtype,

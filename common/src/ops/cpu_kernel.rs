@@ -89,6 +89,13 @@ impl Real for f64 {
     }
 }
 
+/// A fused op's intermediate result, kept in the op for its backward instead of as a node of
+/// candle's graph (which would give it a zero tensor and an add in `backward`).
+pub(crate) enum KeptData {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+}
+
 /// Whether this CPU has AVX2 and FMA, which the vectorised f32 kernels need (x86-64 only).
 pub(crate) fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]

@@ -13,7 +13,7 @@ use std::sync::Mutex;
 
 use super::conv2d::{conv_geometry, grads_from_slices, ConvSpec};
 use super::conv2d_cpu::{self, ConvGeometry};
-use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, Real};
+use super::cpu_kernel::{contiguous, cpu_slice, has_cpu_kernel, unsupported, KeptData, Real};
 use super::upsample_concat::{upsample2x_concat, upsample_dims};
 use super::upsample_concat_cpu::{self, UpDims};
 use super::{conv2d, OpsError};
@@ -61,18 +61,13 @@ pub fn upsample2x_concat_conv2d(
     }
 }
 
-/// The joined input of the last forward, kept for the backward (the weight gradient needs it): it
-/// lives as long as the op's node, as the upsampling's output did as a node of its own.
-enum Joined {
-    F32(Vec<f32>),
-    F64(Vec<f64>),
-}
-
 struct UpsampleConcatConv {
     spec: ConvSpec,
     g: ConvGeometry,
     up: UpDims,
-    joined: Mutex<Option<Joined>>,
+    /// The joined input of the forward, kept for the weight gradient: it lives as long as the op's
+    /// node, as the upsampling's output did as a node of its own.
+    joined: Mutex<Option<KeptData>>,
 }
 
 impl UpsampleConcatConv {
@@ -96,8 +91,6 @@ impl UpsampleConcatConv {
     ) -> Result<(CpuStorage, Shape)> {
         let g = &self.g;
         let shape = Shape::from((g.b, g.co, g.ho(), g.wo()));
-        let run = |x, s, p| self.run(x, s, p);
-        let run64 = |x, s, p| self.run(x, s, p);
         let (joined, out) = match (x.0, skip.map(|s| s.0), params.0) {
             (CpuStorage::F32(xs), s, CpuStorage::F32(ps)) => {
                 let s = match (s, skip) {
@@ -105,8 +98,8 @@ impl UpsampleConcatConv {
                     (None, _) => &[],
                     _ => return Err(mismatch()),
                 };
-                let (j, o) = run(contiguous(OP, xs, x.1)?, s, contiguous(OP, ps, params.1)?);
-                (Joined::F32(j), CpuStorage::F32(o))
+                let (j, o) = self.run(contiguous(OP, xs, x.1)?, s, contiguous(OP, ps, params.1)?);
+                (KeptData::F32(j), CpuStorage::F32(o))
             }
             (CpuStorage::F64(xs), s, CpuStorage::F64(ps)) => {
                 let s = match (s, skip) {
@@ -114,8 +107,8 @@ impl UpsampleConcatConv {
                     (None, _) => &[],
                     _ => return Err(mismatch()),
                 };
-                let (j, o) = run64(contiguous(OP, xs, x.1)?, s, contiguous(OP, ps, params.1)?);
-                (Joined::F64(j), CpuStorage::F64(o))
+                let (j, o) = self.run(contiguous(OP, xs, x.1)?, s, contiguous(OP, ps, params.1)?);
+                (KeptData::F64(j), CpuStorage::F64(o))
             }
             _ => {
                 return Err(unsupported(
@@ -153,8 +146,8 @@ impl UpsampleConcatConv {
             need: (need_x, need_p),
         };
         match (joined.as_ref(), x.dtype()) {
-            (Some(Joined::F32(j)), DType::F32) => self.grads_t::<f32>(j, args),
-            (Some(Joined::F64(j)), DType::F64) => self.grads_t::<f64>(j, args),
+            (Some(KeptData::F32(j)), DType::F32) => self.grads_t::<f32>(j, args),
+            (Some(KeptData::F64(j)), DType::F64) => self.grads_t::<f64>(j, args),
             (None, _) => Err(OpsError::Mismatch {
                 op: OP,
                 detail: "internal: backward before forward".into(),
