@@ -2,6 +2,7 @@
 //! over batch and pixels, the normalisation as one affine map per channel, and its backward.
 
 use super::cpu_kernel::Real;
+use super::out_buffer::{filled, unfilled, zeros};
 use rayon::prelude::*;
 
 /// `[b, c, hw]`.
@@ -77,21 +78,23 @@ pub(crate) fn forward<T: Real>(
     relu: bool,
 ) -> Vec<T> {
     let coef = affine(mean, inv_std, gamma, beta);
-    let mut y = vec![T::ZERO; x.len()];
     if d.hw == 0 {
-        return y;
+        return vec![T::ZERO; x.len()];
     }
+    let mut y = unfilled(x.len());
     y.par_chunks_mut(d.hw)
         .zip(x.par_chunks(d.hw))
         .enumerate()
         .for_each(|(plane, (yp, xp))| {
             let (a, b) = coef[plane % d.c];
+            assert_eq!(yp.len(), xp.len());
             for (o, &v) in yp.iter_mut().zip(xp) {
                 let t = v * a + b;
-                *o = if !relu || t > T::ZERO { t } else { T::ZERO };
+                o.write(if !relu || t > T::ZERO { t } else { T::ZERO });
             }
         });
-    y
+    // SAFETY: `y` and `x` have the same length, and every element of each plane was written.
+    unsafe { filled(y) }
 }
 
 /// Gradients `(dx, dγ, dβ)`; `y` is the forward output (for the ReLU mask), `batch_stats`
@@ -135,7 +138,7 @@ pub(crate) fn backward<T: Real>(
             (sg, sgx)
         })
         .collect();
-    let mut dx = vec![T::ZERO; x.len()];
+    let mut dx = zeros(x.len());
     if d.hw > 0 {
         dx.par_chunks_mut(d.hw)
             .enumerate()

@@ -18,6 +18,7 @@ use super::conv2d_direct as direct;
 use super::cpu_kernel::{has_avx2_fma, Real};
 use super::elu_cpu::elu_in_place;
 use super::gemm::{matmul, matmul_serial, View};
+use super::out_buffer::{filled, unfilled, write_slice, zeros};
 use rayon::prelude::*;
 
 /// The sizes of one convolution.
@@ -321,29 +322,28 @@ fn forward_with<T: Real>(
     split: Split,
 ) -> Vec<T> {
     let (k, p) = (g.k(), g.p());
-    let mut out = vec![T::ZERO; g.b * g.co * p];
     if p == 0 || g.co == 0 {
-        return out;
+        return vec![T::ZERO; g.b * g.co * p];
     }
     let w_mat = View::row_major(w, g.co, k);
-    match split {
-        Split::Tiles { rows } if !g.is_pointwise() => {
+    if let Split::Tiles { rows } = split {
+        if !g.is_pointwise() {
             // The ELU is applied tile by tile.
-            forward_tiled(x, w_mat, bias, g, rows, elu, &mut out);
-            return out;
+            return forward_tiled(x, w_mat, bias, g, rows, elu);
         }
-        _ => for_each_image_col(x, g, |b, col| {
-            let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
-            fill_bias(out_b, bias, p);
-            matmul(
-                out_b,
-                w_mat,
-                View::row_major(col, k, p),
-                bias.is_some(),
-                T::ONE,
-            );
-        }),
     }
+    let mut out = zeros(g.b * g.co * p);
+    for_each_image_col(x, g, |b, col| {
+        let out_b = &mut out[b * g.co * p..(b + 1) * g.co * p];
+        fill_bias(out_b, bias, p);
+        matmul(
+            out_b,
+            w_mat,
+            View::row_major(col, k, p),
+            bias.is_some(),
+            T::ONE,
+        );
+    });
     if elu {
         out.par_chunks_mut(1 << 14).for_each(elu_in_place);
     }
@@ -407,7 +407,7 @@ fn im2col_image<T: Real>(x_b: &[T], col: &mut [T], g: &ConvGeometry, t: &Tables)
 
 /// The forward over tiles of output rows, in parallel: each task builds its tile's columns,
 /// multiplies them on its own thread into a tile buffer, applies the ELU while the tile is in the
-/// cache (with `elu`), and copies it into its disjoint pieces of `out`.
+/// cache (with `elu`), and copies it into its disjoint pieces of the output.
 fn forward_tiled<T: Real>(
     x: &[T],
     w_mat: View<'_, T>,
@@ -415,13 +415,14 @@ fn forward_tiled<T: Real>(
     g: &ConvGeometry,
     rows: usize,
     elu: bool,
-    out: &mut [T],
-) {
+) -> Vec<T> {
     let (k, wo, in_b) = (g.k(), g.wo(), g.ci * g.in_plane());
     let t = Tables::new(g);
     let tile_oy = |i: usize| i * rows..((i + 1) * rows).min(g.ho());
-    // Each task's piece of every output plane, as disjoint slices of `out`.
-    let mut tasks = row_band_tasks(out, g.co, (g.ho(), wo), rows);
+    let mut out = unfilled(g.b * g.co * g.p());
+    // Each task's piece of every output plane, as disjoint slices of `out`: together they
+    // partition it.
+    let mut tasks = row_band_tasks(&mut out, g.co, (g.ho(), wo), rows);
     tasks.par_iter_mut().for_each_init(
         || (Vec::new(), Vec::new()),
         |(col, o): &mut (Vec<T>, Vec<T>), (b, i, pieces)| {
@@ -448,11 +449,15 @@ fn forward_tiled<T: Real>(
             if elu {
                 elu_in_place(o);
             }
+            assert_eq!(pieces.len(), g.co, "conv forward: a band per output plane");
             for (piece, src) in pieces.iter_mut().zip(o.chunks_exact(pt)) {
-                piece.copy_from_slice(src);
+                // Panics unless the piece is the tile's `pt` pixels of its plane.
+                write_slice(piece, src);
             }
         },
     );
+    // SAFETY: the tasks partition `out`, and each wrote every one of its `co` pieces whole.
+    unsafe { filled(out) }
 }
 
 /// Splits every plane of `data` (planes of `rows_total × width`) into the bands of `band` rows,
@@ -495,20 +500,41 @@ pub(crate) fn grad_before_elu<T: Real>(grad: &[T], y: &[T]) -> Vec<T> {
         .collect()
 }
 
-/// Bias gradient `[co]`: the output gradient summed over batch and pixels.
+/// Bias gradient `[co]`: the output gradient summed over batch and pixels, channels in parallel
+/// (each channel's sum in a fixed order: the result does not depend on the thread count).
 pub(crate) fn grad_bias<T: Real>(grad: &[T], g: &ConvGeometry) -> Vec<T> {
     let p = g.p();
-    let mut out = vec![T::ZERO; g.co];
-    for grad_b in grad.chunks_exact(g.co * p) {
-        for (o, plane) in out.iter_mut().zip(grad_b.chunks_exact(p)) {
+    if p == 0 {
+        return vec![T::ZERO; g.co];
+    }
+    (0..g.co)
+        .into_par_iter()
+        .with_min_len((1 << 16) / p.saturating_mul(g.b).max(1))
+        .map(|o| {
             let mut s = T::ZERO;
-            for &v in plane {
-                s += v;
+            for grad_b in grad.chunks_exact(g.co * p) {
+                s += sum_in_lanes(&grad_b[o * p..(o + 1) * p]);
             }
-            *o += s;
+            s
+        })
+        .collect()
+}
+
+/// The sum of `v` in 8 interleaved partial sums (which the compiler keeps in one vector register
+/// per 8 lanes), added pairwise at the end, then the remainder.
+fn sum_in_lanes<T: Real>(v: &[T]) -> T {
+    let mut acc = [T::ZERO; 8];
+    let mut chunks = v.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += x;
         }
     }
-    out
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for &x in chunks.remainder() {
+        s += x;
+    }
+    s
 }
 
 /// Partial sums of a tiled weight gradient: enough runs of tiles for the threads to share, few
@@ -530,7 +556,7 @@ fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split
     let rows = match split {
         Split::Tiles { rows } if !g.is_pointwise() => rows,
         _ => {
-            let mut dw = vec![T::ZERO; g.co * k];
+            let mut dw = zeros(g.co * k);
             for_each_image_col(x, g, |b, col| {
                 let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
                 matmul(
@@ -620,7 +646,7 @@ pub(super) fn grad_input_im2col<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry) 
 
 fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split) -> Vec<T> {
     let (k, p, in_b) = (g.k(), g.p(), g.ci * g.in_plane());
-    let mut dx = vec![T::ZERO; g.b * in_b];
+    let mut dx = zeros(g.b * in_b);
     if p == 0 {
         return dx;
     }
@@ -637,7 +663,7 @@ fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split)
             // Image by image: the whole dcol, then col2im in parallel over input channels.
             let t = Tables::new(g);
             let per_ci = g.kh * g.kw * p;
-            let mut dcol = vec![T::ZERO; k * p];
+            let mut dcol = zeros(k * p);
             for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
                 matmul(&mut dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
                 dx_b.par_chunks_mut(g.in_plane())
@@ -739,6 +765,33 @@ pub(super) fn square(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bias_gradient_sums_over_images_and_pixels() {
+        // Widths with every remainder of the 8 lanes, one and several images, one and many
+        // channels (several rayon tasks), against the sum in f64 and bit for bit in f64 on
+        // integers (exact in any order).
+        for (b, co, h, w) in [(1, 1, 1, 1), (2, 3, 3, 5), (1, 16, 7, 13), (3, 2, 64, 67)] {
+            let g = square((b, 1, co), (h, w), 1, (1, 0, false));
+            let n = b * co * h * w;
+            let grad: Vec<f32> = (0..n)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.01)
+                .collect();
+            let got = grad_bias(&grad, &g);
+            let ints: Vec<f64> = (0..n).map(|i| (i * 37 % 101) as f64 - 50.0).collect();
+            let got_ints = grad_bias(&ints, &g);
+            for o in 0..co {
+                let idx = (0..b).flat_map(|bi| (0..h * w).map(move |j| (bi * co + o) * h * w + j));
+                let want: f64 = idx.clone().map(|i| grad[i] as f64).sum();
+                assert!(
+                    (got[o] as f64 - want).abs() < 1e-4,
+                    "{b} {co} {h} {w}: {} {want}",
+                    got[o]
+                );
+                assert_eq!(got_ints[o], idx.map(|i| ints[i]).sum::<f64>());
+            }
+        }
+    }
 
     #[test]
     fn source_indices_zero_and_reflect() {

@@ -13,7 +13,9 @@
 use super::conv2d_cpu::{row_band_tasks, source_index, ConvGeometry};
 use super::cpu_kernel::has_avx2_fma;
 use super::elu_cpu::elu_in_place;
+use super::out_buffer::{filled, unfilled, write_slice};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
@@ -274,13 +276,15 @@ pub(crate) fn forward(
         "direct forward: unsupported geometry {g:?}"
     );
     let (ho, wo, win) = (g.ho(), g.wo(), g.w + 2 * g.pad);
-    let mut out = vec![0.0; g.b * g.co * ho * wo];
     if ho == 0 || wo == 0 {
-        return out;
+        return Vec::new();
     }
+    let mut out = unfilled(g.b * g.co * ho * wo);
     let packed = pack(g.co, g.ci, |o, i, tap| w[(o * g.ci + i) * TAPS + tap]);
     let rows = band_rows(g.ci, win, ho);
     let in_b = g.ci * g.h * g.w;
+    // One task per (image, band of rows), holding that band of every output plane: together
+    // they partition `out`.
     let mut tasks = row_band_tasks(&mut out, g.co, (ho, wo), rows);
     tasks.par_iter_mut().for_each_init(
         || (Vec::new(), Vec::new()),
@@ -297,29 +301,46 @@ pub(crate) fn forward(
                 win,
             };
             correlate_checked(&view, &packed, bias, tile);
+            assert_eq!(
+                pieces.len(),
+                g.co,
+                "direct forward: a band per output plane"
+            );
             for (piece, src) in pieces.iter_mut().zip(tile.chunks_exact(n * wo)) {
-                piece.copy_from_slice(src);
+                // Panics unless the piece is the tile's `n × wo` pixels of its plane.
+                let piece = write_slice(piece, src);
                 if elu {
                     elu_in_place(piece);
                 }
             }
         },
     );
-    out
+    // SAFETY: the tasks partition `out`, and each wrote every one of its `co` pieces whole
+    // (`write_copy_of_slice` of an equally long tile row).
+    unsafe { filled(out) }
 }
 
-/// Adds (or with `!accumulate` writes) the gradient of one padded row `src` (`w + 2·pad` floats)
-/// onto the input row `dst` (`w` floats) it was padded from: the inner columns directly, the padding
-/// columns onto the columns they mirror (nothing for zeros).
-fn fold_row(src: &[f32], dst: &mut [f32], pad: usize, reflect: bool, accumulate: bool) {
+/// Adds the gradient of one padded row `src` (`w + 2·pad` floats) onto the input row `dst` (`w`
+/// floats) it was padded from: the inner columns directly, the padding columns onto the columns
+/// they mirror (nothing for zeros).
+fn fold_row(src: &[f32], dst: &mut [f32], pad: usize, reflect: bool) {
     let w = dst.len();
-    if accumulate {
-        for (d, &s) in dst.iter_mut().zip(&src[pad..pad + w]) {
-            *d += s;
-        }
-    } else {
-        dst.copy_from_slice(&src[pad..pad + w]);
+    for (d, &s) in dst.iter_mut().zip(&src[pad..pad + w]) {
+        *d += s;
     }
+    fold_padding_columns(src, dst, pad, reflect);
+}
+
+/// [`fold_row`] into a row not yet written: its inner columns, then the padding columns.
+fn write_row(src: &[f32], dst: &mut [MaybeUninit<f32>], pad: usize, reflect: bool) {
+    let w = dst.len();
+    let dst = write_slice(dst, &src[pad..pad + w]);
+    fold_padding_columns(src, dst, pad, reflect);
+}
+
+/// Adds the padding columns of the padded row `src` onto the columns of `dst` they mirror.
+fn fold_padding_columns(src: &[f32], dst: &mut [f32], pad: usize, reflect: bool) {
+    let w = dst.len();
     if reflect {
         for v in (0..pad).chain(pad + w..w + 2 * pad) {
             if let Some(ix) = source_index(v, pad, w, true) {
@@ -341,10 +362,10 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
     );
     let (ho, wo) = (g.ho(), g.wo());
     let (hp, wp) = (g.h + 2 * g.pad, g.w + 2 * g.pad);
-    let mut dx = vec![0.0; g.b * g.ci * g.h * g.w];
     if ho == 0 || wo == 0 || g.h == 0 || g.w == 0 {
-        return dx;
+        return vec![0.0; g.b * g.ci * g.h * g.w];
     }
+    let mut dx = unfilled(g.b * g.ci * g.h * g.w);
     // Output channel o = input channel of the convolution, input channel i = its output channel,
     // tap flipped in both axes.
     let packed = pack(g.ci, g.co, |o, i, tap| {
@@ -374,13 +395,26 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
             let iy0 = *i * rows;
             let n = rows.min(g.h - iy0);
             padded_rows(band, tile, *b, iy0 + g.pad, n);
+            assert_eq!(
+                pieces.len(),
+                g.ci,
+                "direct input gradient: a band per input plane"
+            );
             for (piece, src) in pieces.iter_mut().zip(tile.chunks_exact(n * wp)) {
+                assert_eq!(
+                    piece.len(),
+                    n * g.w,
+                    "direct input gradient: band of n rows"
+                );
                 for (dst, s) in piece.chunks_exact_mut(g.w).zip(src.chunks_exact(wp)) {
-                    fold_row(s, dst, g.pad, g.reflect, false);
+                    write_row(s, dst, g.pad, g.reflect);
                 }
             }
         },
     );
+    // SAFETY: the tasks partition `dx`, and each wrote every row of each of its `ci` pieces
+    // (`n` rows of `w`, each written whole by `write_row`).
+    let mut dx = unsafe { filled(dx) };
     // With reflection, the padding rows' gradients go onto the rows they mirror.
     if g.reflect {
         let (mut band, mut tile) = (Vec::new(), Vec::new());
@@ -392,7 +426,7 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
                 };
                 padded_rows(&mut band, &mut tile, b, u, 1);
                 for (dst, s) in dx_b.chunks_exact_mut(plane).zip(tile.chunks_exact(wp)) {
-                    fold_row(s, &mut dst[iy * g.w..(iy + 1) * g.w], g.pad, true, true);
+                    fold_row(s, &mut dst[iy * g.w..(iy + 1) * g.w], g.pad, true);
                 }
             }
         }

@@ -2,6 +2,7 @@
 //! the backward pass (gradient w.r.t. the coordinates, gradient w.r.t. the image).
 
 use super::cpu_kernel::Real;
+use super::out_buffer::zeros;
 use rayon::prelude::*;
 
 /// Output rows per parallel task.
@@ -156,7 +157,7 @@ fn row_tasks<T>(buf: &mut [T], d: Dims) -> Vec<(usize, usize, Vec<&mut [T]>)> {
 /// a NaN sample.
 pub(crate) fn forward<T: Real>(img: &[T], pix: &[T], d: Dims) -> Vec<T> {
     let (hw_in, hw_out) = (d.hw_in(), d.hw_out());
-    let mut out = vec![T::ZERO; d.b * d.c * hw_out];
+    let mut out = zeros(d.b * d.c * hw_out);
     if hw_out == 0 || d.c == 0 {
         return out;
     }
@@ -181,7 +182,7 @@ pub(crate) fn forward<T: Real>(img: &[T], pix: &[T], d: Dims) -> Vec<T> {
 /// Gradient w.r.t. the coordinates, `[b,ho,wo,2]`, given the output gradient `[b,c,ho,wo]`.
 pub(crate) fn grad_coords<T: Real>(img: &[T], pix: &[T], grad_out: &[T], d: Dims) -> Vec<T> {
     let (hw_in, hw_out) = (d.hw_in(), d.hw_out());
-    let mut grad = vec![T::ZERO; d.b * hw_out * 2];
+    let mut grad = zeros(d.b * hw_out * 2);
     if hw_out == 0 {
         return grad;
     }
@@ -232,7 +233,7 @@ pub(crate) fn grad_coords<T: Real>(img: &[T], pix: &[T], grad_out: &[T], d: Dims
 /// plane is owned by one task, which scatters every output sample's gradient into it.
 pub(crate) fn grad_image<T: Real>(pix: &[T], grad_out: &[T], d: Dims) -> Vec<T> {
     let (hw_in, hw_out) = (d.hw_in(), d.hw_out());
-    let mut grad = vec![T::ZERO; d.b * d.c * hw_in];
+    let mut grad = zeros(d.b * d.c * hw_in);
     if hw_in == 0 || hw_out == 0 {
         return grad;
     }

@@ -3,6 +3,7 @@
 //! on ties, as PyTorch does; a NaN in the window is the maximum, so NaN propagates).
 
 use super::cpu_kernel::Real;
+use super::out_buffer::zeros;
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -87,7 +88,7 @@ fn row_maxima<T: Real>(plane: &[T], d: PoolDims, vals: &mut [T], cols: &mut [u32
 /// Forward: `x` `[planes, h, w]` to `[planes, ho, wo]`.
 pub(crate) fn forward<T: Real>(x: &[T], d: PoolDims) -> Vec<T> {
     let (hw, howo) = (d.h * d.w, d.ho * d.wo);
-    let mut out = vec![T::ZERO; d.planes * howo];
+    let mut out = zeros(d.planes * howo);
     out.par_chunks_mut(howo)
         .zip(x.par_chunks(hw))
         .for_each_init(
@@ -112,7 +113,7 @@ pub(crate) fn forward<T: Real>(x: &[T], d: PoolDims) -> Vec<T> {
 /// output's gradient goes to the first maximum of its window in row-major order.
 pub(crate) fn backward<T: Real>(x: &[T], grad_out: &[T], d: PoolDims) -> Vec<T> {
     let (hw, howo) = (d.h * d.w, d.ho * d.wo);
-    let mut grad = vec![T::ZERO; d.planes * hw];
+    let mut grad = zeros(d.planes * hw);
     grad.par_chunks_mut(hw)
         .zip(x.par_chunks(hw))
         .zip(grad_out.par_chunks(howo))

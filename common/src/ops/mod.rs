@@ -53,6 +53,7 @@ mod grid_sample_composite;
 mod grid_sample_cpu;
 mod max_pool;
 mod max_pool_cpu;
+mod out_buffer;
 mod photometric;
 mod photometric_cpu;
 mod reflect_mean;

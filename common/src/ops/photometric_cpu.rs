@@ -3,6 +3,7 @@
 //! `x` the prediction and `y` the target, and its backward.
 
 use super::cpu_kernel::Real;
+use super::out_buffer::zeros;
 use super::reflect_mean_cpu::{mean_plane, mean_plane_adjoint};
 use rayon::prelude::*;
 
@@ -83,7 +84,7 @@ pub(crate) fn forward<T: Real>(x: &[T], y: &[T], d: PhotoDims, alpha: f64) -> Ve
                 .collect()
         })
         .collect();
-    let mut out = vec![T::ZERO; d.b * n];
+    let mut out = zeros(d.b * n);
     out.par_chunks_mut(n).enumerate().for_each(|(b, o)| {
         for (i, v) in o.iter_mut().enumerate() {
             *v = T::from_f64((0..d.c).map(|c| parts[b * d.c + c][i]).sum());
@@ -103,8 +104,8 @@ pub(crate) fn backward<T: Real>(
 ) -> (Vec<T>, Option<Vec<T>>) {
     let n = d.h * d.w;
     let per_c = 1.0 / d.c as f64;
-    let mut dx = vec![T::ZERO; x.len()];
-    let mut dy = vec![T::ZERO; if need_y { y.len() } else { 0 }];
+    let mut dx = zeros(x.len());
+    let mut dy = zeros(if need_y { y.len() } else { 0 });
     let mut dy_planes: Vec<Option<&mut [T]>> = if need_y {
         dy.chunks_mut(n).map(Some).collect()
     } else {

@@ -4,6 +4,7 @@
 //! same vertically. The backward is the adjoint `x̄ = Hᵀ·Vᵀ·ȳ / 9`.
 
 use super::cpu_kernel::Real;
+use super::out_buffer::zeros;
 use rayon::prelude::*;
 
 /// Sizes: `planes` of `h × w`, both at least 2.
@@ -95,7 +96,7 @@ pub(crate) fn mean_plane_adjoint<T: Real>(go: &[T], g: &mut [T], t: &mut [T], h:
 /// Forward: `x` `[planes, h, w]` to the same shape.
 pub(crate) fn forward<T: Real>(x: &[T], d: MeanDims) -> Vec<T> {
     let (h, w) = (d.h, d.w);
-    let mut out = vec![T::ZERO; d.planes * h * w];
+    let mut out = zeros(d.planes * h * w);
     out.par_chunks_mut(h * w)
         .zip(x.par_chunks(h * w))
         .for_each(|(o, plane)| {
@@ -108,7 +109,7 @@ pub(crate) fn forward<T: Real>(x: &[T], d: MeanDims) -> Vec<T> {
 /// Backward: the input gradient `[planes, h, w]` from the output gradient.
 pub(crate) fn backward<T: Real>(grad_out: &[T], d: MeanDims) -> Vec<T> {
     let (h, w) = (d.h, d.w);
-    let mut grad = vec![T::ZERO; d.planes * h * w];
+    let mut grad = zeros(d.planes * h * w);
     grad.par_chunks_mut(h * w)
         .zip(grad_out.par_chunks(h * w))
         .for_each(|(g, go)| {

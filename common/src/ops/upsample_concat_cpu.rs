@@ -3,6 +3,7 @@
 //! block sums, skip planes copied back). One rayon task per output plane.
 
 use super::cpu_kernel::Real;
+use super::out_buffer::{filled, unfilled, write_slice, zeros};
 use rayon::prelude::*;
 
 /// `x` `[b, c, h, w]`, skip `[b, cs, 2h, 2w]` (cs = 0 without one).
@@ -24,35 +25,42 @@ impl UpDims {
 /// Forward: `[b, c + cs, 2h, 2w]`.
 pub(crate) fn forward<T: Real>(x: &[T], skip: &[T], d: UpDims) -> Vec<T> {
     let (ct, op, ip) = (d.c + d.cs, d.out_plane(), d.h * d.w);
-    let mut out = vec![T::ZERO; d.b * ct * op];
     if op == 0 {
-        return out;
+        return Vec::new();
     }
+    let mut out = unfilled(d.b * ct * op);
     out.par_chunks_mut(op).enumerate().for_each(|(plane, o)| {
         let (b, ch) = (plane / ct, plane % ct);
         if ch >= d.c {
             let s = (b * d.cs + ch - d.c) * op;
-            o.copy_from_slice(&skip[s..s + op]);
+            write_slice(o, &skip[s..s + op]);
             return;
         }
         let src = &x[(b * d.c + ch) * ip..(b * d.c + ch + 1) * ip];
+        // `op = 4·h·w`: the h input rows fill the plane's 2h rows of 2w.
         for (rows, line) in o.chunks_exact_mut(4 * d.w).zip(src.chunks_exact(d.w)) {
             let (top, bottom) = rows.split_at_mut(2 * d.w);
-            for (pair, &v) in top.chunks_exact_mut(2).zip(line) {
-                pair[0] = v;
-                pair[1] = v;
+            for ((t, b), &v) in top
+                .chunks_exact_mut(2)
+                .zip(bottom.chunks_exact_mut(2))
+                .zip(line)
+            {
+                for o in t.iter_mut().chain(b) {
+                    o.write(v);
+                }
             }
-            bottom.copy_from_slice(top);
         }
     });
-    out
+    // SAFETY: every plane was written whole: a skip plane by one copy of `op` elements, an
+    // upsampled one by its h pairs of rows, each of whose 2·w pairs of pixels got its input value.
+    unsafe { filled(out) }
 }
 
 /// Backward: the gradients of `x` (2×2 block sums of its planes) and of the skip (its planes).
 pub(crate) fn backward<T: Real>(grad: &[T], d: UpDims) -> (Vec<T>, Vec<T>) {
     let (ct, op, ip) = (d.c + d.cs, d.out_plane(), d.h * d.w);
-    let mut dx = vec![T::ZERO; d.b * d.c * ip];
-    let mut dskip = vec![T::ZERO; d.b * d.cs * op];
+    let mut dx = zeros(d.b * d.c * ip);
+    let mut dskip = zeros(d.b * d.cs * op);
     if op == 0 {
         return (dx, dskip);
     }
