@@ -17,7 +17,7 @@
 use super::conv2d_direct as direct;
 use super::cpu_kernel::{has_avx2_fma, Real};
 use super::elu_cpu::elu_in_place;
-use super::gemm::{matmul, matmul_serial, View};
+use super::gemm::{matmul, matmul_serial, matmul_unfilled, View};
 use super::out_buffer::{filled, unfilled, write_slice, zeros};
 use rayon::prelude::*;
 
@@ -244,7 +244,7 @@ fn for_each_image_col<T: Real>(x: &[T], g: &ConvGeometry, mut f: impl FnMut(usiz
         return;
     }
     let t = Tables::new(g);
-    let mut col = vec![T::ZERO; g.k() * g.p()];
+    let mut col = zeros(g.k() * g.p());
     for (b, x_b) in x.chunks_exact(in_b).enumerate() {
         im2col_image(x_b, &mut col, g, &t);
         f(b, &col);
@@ -556,18 +556,22 @@ fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split
     let rows = match split {
         Split::Tiles { rows } if !g.is_pointwise() => rows,
         _ => {
-            let mut dw = zeros(g.co * k);
+            // The first image's product is written into an unfilled buffer, the others added.
+            let mut dw: Option<Vec<T>> = None;
             for_each_image_col(x, g, |b, col| {
-                let dy_b = &grad[b * g.co * p..(b + 1) * g.co * p];
-                matmul(
-                    &mut dw,
-                    View::row_major(dy_b, g.co, p),
-                    View::row_major(col, k, p).t(),
-                    b > 0,
-                    T::ONE,
-                );
+                let dy_b = View::row_major(&grad[b * g.co * p..(b + 1) * g.co * p], g.co, p);
+                let col_t = View::row_major(col, k, p).t();
+                match dw.as_mut() {
+                    Some(dw) => matmul(dw, dy_b, col_t, true, T::ONE),
+                    None => {
+                        let mut first = unfilled(g.co * k);
+                        matmul_unfilled(&mut first, dy_b, col_t, T::ONE);
+                        // SAFETY: `matmul_unfilled` wrote all `co × k` elements.
+                        dw = Some(unsafe { filled(first) });
+                    }
+                }
             });
-            return dw;
+            return dw.unwrap_or_else(|| vec![T::ZERO; g.co * k]);
         }
     };
     let (wo, in_b) = (g.wo(), g.ci * g.in_plane());
@@ -663,9 +667,21 @@ fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split)
             // Image by image: the whole dcol, then col2im in parallel over input channels.
             let t = Tables::new(g);
             let per_ci = g.kh * g.kw * p;
-            let mut dcol = zeros(k * p);
+            let mut dcol: Option<Vec<T>> = None;
             for (dx_b, dy_b) in dx.chunks_exact_mut(in_b).zip(grad.chunks_exact(g.co * p)) {
-                matmul(&mut dcol, wt, View::row_major(dy_b, g.co, p), false, T::ONE);
+                let dy_b = View::row_major(dy_b, g.co, p);
+                let dcol = match dcol.as_mut() {
+                    Some(dcol) => {
+                        matmul(dcol, wt, dy_b, false, T::ONE);
+                        dcol
+                    }
+                    None => {
+                        let mut first = unfilled(k * p);
+                        matmul_unfilled(&mut first, wt, dy_b, T::ONE);
+                        // SAFETY: `matmul_unfilled` wrote all `k × p` elements.
+                        dcol.insert(unsafe { filled(first) })
+                    }
+                };
                 dx_b.par_chunks_mut(g.in_plane())
                     .zip(dcol.par_chunks(per_ci))
                     .for_each(|(dst, src)| col2im_plane_rows(src, dst, g, &t, 0..g.ho(), 0));

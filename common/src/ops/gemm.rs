@@ -3,6 +3,7 @@
 //! the unsafe call, optional accumulation into the destination, and rayon threads inside.
 
 use rayon::current_num_threads;
+use std::mem::MaybeUninit;
 
 /// A matrix view into a slice: element `(i, j)` is `data[i * rs + j * cs]`.
 #[derive(Clone, Copy)]
@@ -57,7 +58,32 @@ pub(crate) fn matmul<T: 'static + Copy>(
     accumulate: bool,
     one: T,
 ) {
-    matmul_with(dst, a, b, accumulate, one, true)
+    matmul_with(dst.as_mut_ptr(), dst.len(), a, b, accumulate, one, true)
+}
+
+/// `dst = a · b` into a destination not yet written, which it writes whole (`dst` must hold
+/// exactly the `a.rows × b.cols` result). Runs on the rayon threads as [`matmul`].
+pub(crate) fn matmul_unfilled<T: 'static + Copy>(
+    dst: &mut [MaybeUninit<T>],
+    a: View<'_, T>,
+    b: View<'_, T>,
+    one: T,
+) {
+    assert_eq!(
+        dst.len(),
+        a.rows * b.cols,
+        "matmul: destination not the result's size"
+    );
+    // `dst` is never read: the product is written without accumulation.
+    matmul_with(
+        dst.as_mut_ptr().cast::<T>(),
+        dst.len(),
+        a,
+        b,
+        false,
+        one,
+        true,
+    )
 }
 
 /// [`matmul`] on the calling thread only (for kernels that parallelise over tiles themselves).
@@ -68,11 +94,14 @@ pub(crate) fn matmul_serial<T: 'static + Copy>(
     accumulate: bool,
     one: T,
 ) {
-    matmul_with(dst, a, b, accumulate, one, false)
+    matmul_with(dst.as_mut_ptr(), dst.len(), a, b, accumulate, one, false)
 }
 
+/// The product into the `dst_len` elements at `dst`, which the caller holds exclusively; they
+/// are read only with `accumulate` (and must then be initialised).
 fn matmul_with<T: 'static + Copy>(
-    dst: &mut [T],
+    dst: *mut T,
+    dst_len: usize,
     a: View<'_, T>,
     b: View<'_, T>,
     accumulate: bool,
@@ -81,7 +110,7 @@ fn matmul_with<T: 'static + Copy>(
 ) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     assert_eq!(b.rows, k, "matmul: inner dimensions differ");
-    assert!(dst.len() >= m * n, "matmul: destination too small");
+    assert!(dst_len >= m * n, "matmul: destination too small");
     assert!(a.in_bounds() && b.in_bounds(), "matmul: view out of bounds");
     if m == 0 || n == 0 {
         return;
@@ -94,14 +123,15 @@ fn matmul_with<T: 'static + Copy>(
     };
     // The gemm crate is fastest with the destination's contiguous dimension as its row index,
     // so it is given the transposed problem Cᵀ = Bᵀ·Aᵀ (the same memory).
-    // SAFETY: every view was checked to lie inside its slice, `dst` holds the m × n result,
-    // and `dst` (a `&mut`) cannot alias the inputs.
+    // SAFETY: every view was checked to lie inside its slice, `dst` holds the m × n result and
+    // comes from a `&mut` slice (so cannot alias the inputs); the gemm crate reads it only with
+    // `read_dst` (`accumulate`), when the caller's slice is initialised.
     unsafe {
         gemm::gemm(
             n,
             m,
             k,
-            dst.as_mut_ptr(),
+            dst,
             n as isize,
             1,
             accumulate,
@@ -164,6 +194,25 @@ mod tests {
         );
         for (g, w) in c2.iter().zip(&want) {
             assert!((g - (w + 1.0)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn a_product_into_an_unwritten_destination() {
+        let (m, k, n) = (4, 6, 9);
+        let a: Vec<f64> = (0..m * k).map(|i| (i as f64 * 0.37).sin()).collect();
+        let b: Vec<f64> = (0..k * n).map(|i| (i as f64 * 0.91).cos()).collect();
+        let mut c = crate::ops::out_buffer::unfilled(m * n);
+        matmul_unfilled(
+            &mut c,
+            View::row_major(&a, m, k),
+            View::row_major(&b, k, n),
+            1.0,
+        );
+        // SAFETY: `matmul_unfilled` writes every element of its destination.
+        let c = unsafe { crate::ops::out_buffer::filled(c) };
+        for (g, w) in c.iter().zip(&naive(&a, &b, m, k, n)) {
+            assert!((g - w).abs() < 1e-12);
         }
     }
 
