@@ -415,19 +415,29 @@ pub(crate) fn grad_input(w: &[f32], dz: &[f32], g: &ConvGeometry) -> Vec<f32> {
     // SAFETY: the tasks partition `dx`, and each wrote every row of each of its `ci` pieces
     // (`n` rows of `w`, each written whole by `write_row`).
     let mut dx = unsafe { filled(dx) };
-    // With reflection, the padding rows' gradients go onto the rows they mirror.
+    // With reflection, the padding rows' gradients go onto the rows they mirror: each padding row's
+    // gradient computed in parallel, then added in a fixed order (the same as one at a time).
     if g.reflect {
-        let (mut band, mut tile) = (Vec::new(), Vec::new());
+        let rows: Vec<(usize, usize, usize)> = (0..g.b)
+            .flat_map(|b| {
+                (0..g.pad)
+                    .chain(g.pad + g.h..hp)
+                    .filter_map(move |u| Some((b, u, source_index(u, g.pad, g.h, true)?)))
+            })
+            .collect();
+        let tiles: Vec<Vec<f32>> = rows
+            .par_iter()
+            .map_init(Vec::new, |band, &(b, u, _)| {
+                let mut tile = Vec::new();
+                padded_rows(band, &mut tile, b, u, 1);
+                tile
+            })
+            .collect();
         let plane = g.h * g.w;
-        for (b, dx_b) in dx.chunks_exact_mut(g.ci * plane).enumerate() {
-            for u in (0..g.pad).chain(g.pad + g.h..hp) {
-                let Some(iy) = source_index(u, g.pad, g.h, true) else {
-                    continue;
-                };
-                padded_rows(&mut band, &mut tile, b, u, 1);
-                for (dst, s) in dx_b.chunks_exact_mut(plane).zip(tile.chunks_exact(wp)) {
-                    fold_row(s, &mut dst[iy * g.w..(iy + 1) * g.w], g.pad, true);
-                }
+        for (&(b, _, iy), tile) in rows.iter().zip(&tiles) {
+            let dx_b = &mut dx[b * g.ci * plane..(b + 1) * g.ci * plane];
+            for (dst, s) in dx_b.chunks_exact_mut(plane).zip(tile.chunks_exact(wp)) {
+                fold_row(s, &mut dst[iy * g.w..(iy + 1) * g.w], g.pad, true);
             }
         }
     }
