@@ -1,9 +1,10 @@
 //! Output buffers of the CPU kernels. A custom op's `cpu_fwd` / `bwd` runs on the calling thread,
-//! so a `vec![0.0; n]` for its result is a serial `memset` while rayon's threads wait: in the
-//! 640×192 b1 sup step those zero-fills were about 50 ms a step on the calling thread (freed
-//! memory is reused, so `calloc` cannot skip them). A kernel that writes every element of its
-//! result takes an [`unfilled`] buffer and writes it through `MaybeUninit`; one that adds into its
-//! result takes [`zeros`], zero-filled by the rayon threads when it is large.
+//! so a `vec![0.0; n]` for its result is a serial `memset` while rayon's threads wait: in a
+//! profile of the 640×192 b1 sup step the calling thread spent 48 ms a step in `memset`, five
+//! sixths of it on our ops' results, the rest on candle's zeros in `backward` (freed memory is
+//! reused, so `calloc` cannot skip the zeroing). A kernel that writes every element of its result
+//! takes an [`unfilled`] buffer and writes it through `MaybeUninit`; one that adds into its result
+//! takes [`zeros`], zero-filled by the rayon threads when it is large.
 
 use super::cpu_kernel::Real;
 use rayon::prelude::*;
