@@ -316,7 +316,7 @@ pub(crate) fn forward(
         },
     );
     // SAFETY: the tasks partition `out`, and each wrote every one of its `co` pieces whole
-    // (`write_copy_of_slice` of an equally long tile row).
+    // (`write_slice` of an equally long tile row).
     unsafe { filled(out) }
 }
 
