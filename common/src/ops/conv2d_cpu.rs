@@ -17,7 +17,7 @@
 use super::conv2d_direct as direct;
 use super::cpu_kernel::{has_avx2_fma, Real};
 use super::elu_cpu::elu_in_place;
-use super::gemm::{matmul, matmul_serial, matmul_unfilled, View};
+use super::gemm::{matmul, matmul_serial, product, View};
 use super::out_buffer::{filled, unfilled, write_slice, zeros};
 use rayon::prelude::*;
 
@@ -556,19 +556,14 @@ fn grad_weight_with<T: Real>(x: &[T], grad: &[T], g: &ConvGeometry, split: Split
     let rows = match split {
         Split::Tiles { rows } if !g.is_pointwise() => rows,
         _ => {
-            // The first image's product is written into an unfilled buffer, the others added.
+            // The first image's product is a new matrix (not zero-filled first), the others are added.
             let mut dw: Option<Vec<T>> = None;
             for_each_image_col(x, g, |b, col| {
                 let dy_b = View::row_major(&grad[b * g.co * p..(b + 1) * g.co * p], g.co, p);
                 let col_t = View::row_major(col, k, p).t();
                 match dw.as_mut() {
                     Some(dw) => matmul(dw, dy_b, col_t, true, T::ONE),
-                    None => {
-                        let mut first = unfilled(g.co * k);
-                        matmul_unfilled(&mut first, dy_b, col_t, T::ONE);
-                        // SAFETY: `matmul_unfilled` wrote all `co × k` elements.
-                        dw = Some(unsafe { filled(first) });
-                    }
+                    None => dw = Some(product(dy_b, col_t, T::ONE)),
                 }
             });
             return dw.unwrap_or_else(|| vec![T::ZERO; g.co * k]);
@@ -675,12 +670,7 @@ fn grad_input_with<T: Real>(w: &[T], grad: &[T], g: &ConvGeometry, split: Split)
                         matmul(dcol, wt, dy_b, false, T::ONE);
                         dcol
                     }
-                    None => {
-                        let mut first = unfilled(k * p);
-                        matmul_unfilled(&mut first, wt, dy_b, T::ONE);
-                        // SAFETY: `matmul_unfilled` wrote all `k × p` elements.
-                        dcol.insert(unsafe { filled(first) })
-                    }
+                    None => dcol.insert(product(wt, dy_b, T::ONE)),
                 };
                 dx_b.par_chunks_mut(g.in_plane())
                     .zip(dcol.par_chunks(per_ci))

@@ -2,8 +2,8 @@
 //! matmul uses), for the hand-written kernels: strided views of slices, bounds checked before
 //! the unsafe call, optional accumulation into the destination, and rayon threads inside.
 
+use super::out_buffer::{filled, unfilled};
 use rayon::current_num_threads;
-use std::mem::MaybeUninit;
 
 /// A matrix view into a slice: element `(i, j)` is `data[i * rs + j * cs]`.
 #[derive(Clone, Copy)]
@@ -61,20 +61,11 @@ pub(crate) fn matmul<T: 'static + Copy>(
     matmul_with(dst.as_mut_ptr(), dst.len(), a, b, accumulate, one, true)
 }
 
-/// `dst = a · b` into a destination not yet written, which it writes whole (`dst` must hold
-/// exactly the `a.rows × b.cols` result). Runs on the rayon threads as [`matmul`].
-pub(crate) fn matmul_unfilled<T: 'static + Copy>(
-    dst: &mut [MaybeUninit<T>],
-    a: View<'_, T>,
-    b: View<'_, T>,
-    one: T,
-) {
-    assert_eq!(
-        dst.len(),
-        a.rows * b.cols,
-        "matmul: destination not the result's size"
-    );
-    // `dst` is never read: the product is written without accumulation.
+/// `a · b` as a new row-major `a.rows × b.cols` matrix, written by the GEMM without zero-filling
+/// it first (the gemm crate reads its destination only when accumulating). Runs on the rayon
+/// threads as [`matmul`].
+pub(crate) fn product<T: 'static + Copy>(a: View<'_, T>, b: View<'_, T>, one: T) -> Vec<T> {
+    let mut dst = unfilled(a.rows * b.cols);
     matmul_with(
         dst.as_mut_ptr().cast::<T>(),
         dst.len(),
@@ -83,7 +74,10 @@ pub(crate) fn matmul_unfilled<T: 'static + Copy>(
         false,
         one,
         true,
-    )
+    );
+    // SAFETY: without accumulation the GEMM writes every element of its m × n destination (and
+    // with m or n zero there is none).
+    unsafe { filled(dst) }
 }
 
 /// [`matmul`] on the calling thread only (for kernels that parallelise over tiles themselves).
@@ -202,15 +196,8 @@ mod tests {
         let (m, k, n) = (4, 6, 9);
         let a: Vec<f64> = (0..m * k).map(|i| (i as f64 * 0.37).sin()).collect();
         let b: Vec<f64> = (0..k * n).map(|i| (i as f64 * 0.91).cos()).collect();
-        let mut c = crate::ops::out_buffer::unfilled(m * n);
-        matmul_unfilled(
-            &mut c,
-            View::row_major(&a, m, k),
-            View::row_major(&b, k, n),
-            1.0,
-        );
-        // SAFETY: `matmul_unfilled` writes every element of its destination.
-        let c = unsafe { crate::ops::out_buffer::filled(c) };
+        let c = product(View::row_major(&a, m, k), View::row_major(&b, k, n), 1.0);
+        assert_eq!(c.len(), m * n);
         for (g, w) in c.iter().zip(&naive(&a, &b, m, k, n)) {
             assert!((g - w).abs() < 1e-12);
         }
